@@ -1,0 +1,6 @@
+"""Physics: the converter-grid small-signal model and its ground truth."""
+
+from cisopt.model.params import VSCParams
+from cisopt.model.vsc import GridFollowingVSC, SteadyState, as_operating_points
+
+__all__ = ["VSCParams", "GridFollowingVSC", "SteadyState", "as_operating_points"]

@@ -1,0 +1,239 @@
+"""Parameters of the grid-following VSC and its grid connection.
+
+The defaults are the paper's Table I (VSC parameters) of CIS-DRL (Liu et al.);
+the modelling options that the table leaves open are documented fields with
+the defaults we justify in the README ("Modelling choices").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.types import FloatArray
+
+__all__ = ["VSCParams", "FeedForward", "PLLInput"]
+
+FeedForward = Literal["ideal", "filtered", "off"]
+PLLInput = Literal["volts", "per_unit", "normalized"]
+
+_FEEDFORWARD = ("ideal", "filtered", "off")
+_PLL_INPUT = ("volts", "per_unit", "normalized")
+
+
+@dataclass(frozen=True)
+class VSCParams:
+    """Grid-following VSC with SRF-PLL and PI current control behind Lf, grid Lg.
+
+    Units are SI throughout (V, A, H, Ohm, Hz, s). Voltages and currents in the
+    dq frame are amplitude-invariant, so ``vd`` is the peak phase voltage:
+    the AC base of 110 V rms phase is ``vd = 110*sqrt(2) = 155.6 V``.
+
+    Attributes:
+        Vdc: DC-side voltage (V). Enters only the modulation-limit check of the
+            time-domain model (``|e| <= Vdc/sqrt(3)``); the averaged
+            small-signal model assumes linear modulation.
+        f_sw: Switching frequency (Hz).
+        f_s: Sampling frequency of the digital controller (Hz).
+        f0: Nominal grid frequency (Hz); the global dq frame rotates at 2*pi*f0.
+        Lf: Converter-side inductor (H).
+        Lg: Grid-side inductor (H), the grid impedance behind the PCC.
+        v_base: AC-side base voltage (V rms, phase). Used by ``pll_input =
+            "per_unit"`` (the PLL error divided by ``v_base*sqrt(2)``).
+        kp_i: Proportional gain of the current PI (V/A).
+        ki_i: Integral gain of the current PI (V/(A s)).
+        kp_pll: Proportional gain of the PLL PI ((rad/s)/V with ``"volts"``).
+        ki_pll: Integral gain of the PLL PI ((rad/s^2)/V with ``"volts"``).
+        Rf: Series resistance of Lf (Ohm). The paper lists none; default 0.
+        Rg: Series resistance of Lg (Ohm). Default 0 (purely inductive grid,
+            as the paper's Zg,dq).
+        delay_samples: Computation plus PWM delay in sampling periods; the
+            default 1.5 is one period of computation and half a period of
+            zero-order-hold PWM, Td = delay_samples / f_s.
+        pade_order: Order of the Pade approximation of exp(-s Td), 0 to 4;
+            0 removes the delay.
+        feedforward: PCC-voltage feed-forward in the current controller:
+            ``"ideal"`` (the measured PCC voltage in the PLL frame, no filter),
+            ``"filtered"`` (through a first-order low-pass of
+            ``ff_cutoff_hz``) or ``"off"``.
+        ff_cutoff_hz: Cut-off of the feed-forward low-pass (Hz).
+        decoupling: Whether the current controller adds the dq cross-coupling
+            term +w0*Lf*J*i (J the +90 degree rotation).
+        pll_input: What the PLL's PI acts on: ``"per_unit"`` (default:
+            vq / (sqrt(2) v_base), the reading under which the paper's hardware
+            facts at vd = 171.5 V come out as measured), ``"normalized"``
+            (vq / |v|, an amplitude-normalized PLL) or ``"volts"`` (vq in V:
+            a ~100 Hz PLL that is unstable on this grid at every operating
+            point; see the README).
+
+    Example:
+        >>> p = VSCParams()
+        >>> p.Lg
+        0.02
+        >>> p.replace(Lg=0.01).Lg
+        0.01
+    """
+
+    Vdc: float = 500.0
+    f_sw: float = 10e3
+    f_s: float = 10e3
+    f0: float = 50.0
+    Lf: float = 3e-3
+    Lg: float = 20e-3
+    v_base: float = 110.0
+    kp_i: float = 13.09
+    ki_i: float = 3426.0
+    kp_pll: float = 5.63
+    ki_pll: float = 2591.0
+    Rf: float = 0.0
+    Rg: float = 0.0
+    delay_samples: float = 1.5
+    pade_order: int = 2
+    feedforward: FeedForward = "ideal"
+    ff_cutoff_hz: float = 1000.0
+    decoupling: bool = True
+    pll_input: PLLInput = "per_unit"
+
+    # ------------------------------------------------------------------ checks
+    def __post_init__(self) -> None:
+        positive = ("Vdc", "f_sw", "f_s", "f0", "Lf", "v_base", "ff_cutoff_hz")
+        nonneg = ("Lg", "kp_i", "ki_i", "kp_pll", "ki_pll", "Rf", "Rg", "delay_samples")
+        for name in positive:
+            _check_real(name, getattr(self, name), lower=0.0, strict=True)
+        for name in nonneg:
+            _check_real(name, getattr(self, name), lower=0.0, strict=False)
+        if isinstance(self.pade_order, bool) or not isinstance(self.pade_order, int):
+            raise InvalidParameterError(
+                f"pade_order must be an integer in [0, 4]; got {self.pade_order!r}"
+            )
+        if not 0 <= self.pade_order <= 4:
+            raise InvalidParameterError(
+                f"pade_order must be an integer in [0, 4]; got {self.pade_order}"
+            )
+        if self.feedforward not in _FEEDFORWARD:
+            raise InvalidParameterError(
+                f"feedforward must be one of {_FEEDFORWARD}; got {self.feedforward!r}"
+                + did_you_mean(str(self.feedforward), _FEEDFORWARD)
+            )
+        if self.pll_input not in _PLL_INPUT:
+            raise InvalidParameterError(
+                f"pll_input must be one of {_PLL_INPUT}; got {self.pll_input!r}"
+                + did_you_mean(str(self.pll_input), _PLL_INPUT)
+            )
+        if not isinstance(self.decoupling, bool):
+            raise InvalidParameterError(
+                f"decoupling must be true or false; got {self.decoupling!r}"
+            )
+
+    # -------------------------------------------------------------- derived
+    @property
+    def w0(self) -> float:
+        """Nominal angular frequency (rad/s)."""
+        return 2.0 * math.pi * self.f0
+
+    @property
+    def Td(self) -> float:
+        """Computation plus PWM delay (s)."""
+        return self.delay_samples / self.f_s
+
+    def pll_gain_scale(self, v_amplitude: float | FloatArray) -> float | FloatArray:
+        """Factor applied to the PLL error vq before its PI (1/V or 1).
+
+        ``v_amplitude`` is the measured PCC voltage amplitude, used by the
+        ``"normalized"`` PLL only.
+        """
+        if self.pll_input == "volts":
+            return 1.0
+        if self.pll_input == "per_unit":
+            return 1.0 / (math.sqrt(2.0) * self.v_base)
+        return 1.0 / v_amplitude
+
+    # ------------------------------------------------------------ overrides
+    def replace(self, **changes: Any) -> VSCParams:
+        """Return a copy with ``changes`` applied; unknown names raise.
+
+        Example:
+            >>> VSCParams().replace(kp_pll=2.0).kp_pll
+            2.0
+        """
+        names = self.field_names()
+        for key in changes:
+            if key not in names:
+                raise InvalidParameterError(
+                    f"unknown VSC parameter {key!r}{did_you_mean(key, names)}; "
+                    f"known parameters: {', '.join(names)}"
+                )
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Names of all parameters, in declaration order."""
+        return tuple(f.name for f in fields(cls))
+
+    def with_overrides(self, assignments: Iterable[str]) -> VSCParams:
+        """Apply ``NAME=VALUE`` strings (the CLI's ``--param``), typed by field.
+
+        Example:
+            >>> VSCParams().with_overrides(["Lg=0.01", "feedforward=off"]).feedforward
+            'off'
+        """
+        changes: dict[str, Any] = {}
+        types = {f.name: f.type for f in fields(self)}
+        for item in assignments:
+            if "=" not in item:
+                raise InvalidParameterError(
+                    f"--param expects NAME=VALUE; got {item!r}"
+                )
+            key, _, raw = item.partition("=")
+            key, raw = key.strip(), raw.strip()
+            if key not in types:
+                names = self.field_names()
+                raise InvalidParameterError(
+                    f"unknown VSC parameter {key!r}{did_you_mean(key, names)}; "
+                    f"known parameters: {', '.join(names)}"
+                )
+            changes[key] = _parse_value(key, raw, getattr(self, key))
+        return self.replace(**changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary of all parameters (JSON-serialisable)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> VSCParams:
+        """Inverse of :meth:`to_dict`; unknown keys raise."""
+        return cls().replace(**dict(data))
+
+
+def _check_real(name: str, value: Any, *, lower: float, strict: bool) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if ok:
+        ok = math.isfinite(value) and (value > lower if strict else value >= lower)
+    if not ok:
+        rng = f"> {lower:g}" if strict else f">= {lower:g}"
+        raise InvalidParameterError(f"{name} must be a finite number {rng}; got {value!r}")
+
+
+def _parse_value(key: str, raw: str, current: Any) -> Any:
+    if isinstance(current, bool):
+        low = raw.lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise InvalidParameterError(f"{key} must be true or false; got {raw!r}")
+    if isinstance(current, int):
+        try:
+            return int(raw)
+        except ValueError:
+            raise InvalidParameterError(f"{key} must be an integer; got {raw!r}") from None
+    if isinstance(current, float):
+        try:
+            return float(raw)
+        except ValueError:
+            raise InvalidParameterError(f"{key} must be a number; got {raw!r}") from None
+    return raw

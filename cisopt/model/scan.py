@@ -1,0 +1,299 @@
+"""Multi-operating-point (MOP) impedance scans: operating grid x frequencies.
+
+The paper (Sec. IV-A) scans "vd 100-200 V step 10, id 0-20 A step 1, iq
+-20...20 A step 10, fp 1-100 Hz step 1" and reports 18,081 samples. That
+count is 21 x 21 x 41, which fits vd step 5 V and iq step 1 A, not the steps
+stated (11 x 21 x 5 = 1,155 points). Both are offered:
+
+* ``paper-count`` (default): vd 100:200:5, id 0:20:1, iq -20:20:1 - the
+  18,081 operating points the paper's sample count implies, and an iq
+  resolution (1 A) that can resolve the boundary;
+* ``paper-text``: vd 100:200:10, id 0:20:1, iq -20:20:10 - the steps as
+  written (1,155 points; only five iq levels);
+* ``charging``: like ``paper-count`` with id -20:20:1 (34,461 points), the
+  domain the ESS actually visits when it charges (P < 0).
+
+Every preset uses fp 1:100:1 Hz. Each axis can be overridden with a
+``start:stop:step`` range (both ends included).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cisopt.errors import InputFileError, InvalidParameterError, did_you_mean
+from cisopt.model.gnc import gnc_full
+from cisopt.model.impedance import impedance_by_injection
+from cisopt.model.params import VSCParams
+from cisopt.model.stability import eigen_stability
+from cisopt.model.vsc import GridFollowingVSC
+from cisopt.types import FloatArray
+
+__all__ = [
+    "AxisRange",
+    "ScanGrid",
+    "GRID_PRESETS",
+    "ScanResult",
+    "run_scan",
+    "save_scan",
+    "load_scan",
+    "SCAN_SCHEMA",
+]
+
+SCAN_SCHEMA = "cisopt.scan/1"
+
+
+@dataclass(frozen=True)
+class AxisRange:
+    """An inclusive range ``start:stop:step``."""
+
+    start: float
+    stop: float
+    step: float
+
+    def values(self) -> FloatArray:
+        """The grid values, both ends included."""
+        n = int(np.floor((self.stop - self.start) / self.step + 1e-9)) + 1
+        return self.start + self.step * np.arange(n)
+
+    @classmethod
+    def parse(cls, text: str, name: str) -> AxisRange:
+        """Parse ``"start:stop:step"``; errors name the axis."""
+        parts = text.split(":")
+        try:
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = (float(x) for x in parts)
+        except ValueError:
+            raise InvalidParameterError(
+                f"{name} must be START:STOP:STEP (e.g. 100:200:5); got {text!r}"
+            ) from None
+        rng = cls(start, stop, step)
+        rng.check(name)
+        return rng
+
+    def check(self, name: str) -> None:
+        """Raise unless finite with ``step > 0`` and ``stop >= start``."""
+        vals = (self.start, self.stop, self.step)
+        if not all(np.isfinite(vals)) or self.step <= 0 or self.stop < self.start:
+            raise InvalidParameterError(
+                f"{name} needs finite START <= STOP and STEP > 0; got "
+                f"{self.start:g}:{self.stop:g}:{self.step:g}"
+            )
+
+    def __str__(self) -> str:
+        return f"{self.start:g}:{self.stop:g}:{self.step:g}"
+
+
+@dataclass(frozen=True)
+class ScanGrid:
+    """Operating grid and perturbation frequencies of a scan."""
+
+    vd: AxisRange
+    id: AxisRange
+    iq: AxisRange
+    fp: AxisRange
+
+    def __post_init__(self) -> None:
+        for name in ("vd", "id", "iq", "fp"):
+            getattr(self, name).check(name)
+        if self.vd.start <= 0:
+            raise InvalidParameterError(f"vd must be > 0 V; got start {self.vd.start:g}")
+        if self.fp.start <= 0:
+            raise InvalidParameterError(f"fp must be > 0 Hz; got start {self.fp.start:g}")
+
+    def operating_points(self) -> FloatArray:
+        """All (vd, id, iq) of the grid, vd slowest, ``(n, 3)``."""
+        g = np.meshgrid(self.vd.values(), self.id.values(), self.iq.values(), indexing="ij")
+        return np.stack([a.ravel() for a in g], axis=1)
+
+    def frequencies(self) -> FloatArray:
+        """Perturbation frequencies (Hz)."""
+        return self.fp.values()
+
+    def with_axes(self, **axes: str | None) -> ScanGrid:
+        """Override axes from ``start:stop:step`` strings (``None`` keeps)."""
+        changes = {k: AxisRange.parse(v, k) for k, v in axes.items() if v is not None}
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, str]:
+        """Axis ranges as strings."""
+        return {k: str(getattr(self, k)) for k in ("vd", "id", "iq", "fp")}
+
+
+def _grid(vd: str, id_: str, iq: str, fp: str = "1:100:1") -> ScanGrid:
+    return ScanGrid(
+        AxisRange.parse(vd, "vd"),
+        AxisRange.parse(id_, "id"),
+        AxisRange.parse(iq, "iq"),
+        AxisRange.parse(fp, "fp"),
+    )
+
+
+#: Named scan grids (see the module docstring).
+GRID_PRESETS: dict[str, ScanGrid] = {
+    "paper-count": _grid("100:200:5", "0:20:1", "-20:20:1"),
+    "paper-text": _grid("100:200:10", "0:20:1", "-20:20:10"),
+    "charging": _grid("100:200:5", "-20:20:1", "-20:20:1"),
+}
+
+
+def get_grid(name: str) -> ScanGrid:
+    """Preset by name; unknown names suggest the nearest."""
+    try:
+        return GRID_PRESETS[name]
+    except KeyError:
+        raise InvalidParameterError(
+            f"unknown grid {name!r}{did_you_mean(name, GRID_PRESETS)}; "
+            f"choose one of {', '.join(GRID_PRESETS)}"
+        ) from None
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    """A MOP dataset.
+
+    Attributes:
+        ops: ``(n, 3)`` operating points (vd, id, iq).
+        freqs: ``(F,)`` perturbation frequencies (Hz).
+        Z: ``(n, F, 2, 2)`` complex converter impedance (Ohm), "measured" by
+            two voltage injections (:func:`impedance_by_injection`).
+        stable_eigen, margin_eigen, critical_hz: Ground-truth labels.
+        stable_gnc, margin_gnc: Full-GNC labels.
+        params: The system parameters.
+        grid: The grid, as strings.
+        manifest: Provenance.
+    """
+
+    ops: FloatArray
+    freqs: FloatArray
+    Z: np.ndarray
+    stable_eigen: np.ndarray
+    margin_eigen: FloatArray
+    critical_hz: FloatArray
+    stable_gnc: np.ndarray
+    margin_gnc: FloatArray
+    params: VSCParams
+    grid: dict[str, str]
+    manifest: dict[str, Any]
+
+
+def run_scan(
+    grid: ScanGrid,
+    params: VSCParams | None = None,
+    *,
+    chunk: int = 2000,
+    progress: Any = None,
+    manifest: dict[str, Any] | None = None,
+) -> ScanResult:
+    """Scan the impedance and labels over ``grid``.
+
+    ``progress`` is an optional callable ``progress(done, total)``.
+    """
+    model = GridFollowingVSC(params)
+    ops = grid.operating_points()
+    f = grid.frequencies()
+    n = ops.shape[0]
+    Z = np.empty((n, f.size, 2, 2), dtype=complex)
+    for start in range(0, n, chunk):
+        sl = slice(start, min(n, start + chunk))
+        Z[sl] = impedance_by_injection(ops[sl], f, model=model)
+        if progress is not None:
+            progress(sl.stop, n)
+    eig = eigen_stability(ops, model=model)
+    gnc = gnc_full(ops, model=model)
+    return ScanResult(
+        ops=ops,
+        freqs=f,
+        Z=Z,
+        stable_eigen=eig.stable,
+        margin_eigen=eig.margin,
+        critical_hz=eig.critical_hz,
+        stable_gnc=gnc.stable,
+        margin_gnc=gnc.margin,
+        params=model.params,
+        grid=grid.to_dict(),
+        manifest=manifest or {},
+    )
+
+
+def save_scan(result: ScanResult, path: str | Path) -> Path:
+    """Write a scan as ``.npz`` (arrays + manifest) or tidy ``.csv`` (+ sidecar).
+
+    The CSV has one row per (operating point, frequency) with the real and
+    imaginary parts of ``Zdd, Zdq, Zqd, Zqq`` and the labels of the point.
+    """
+    from cisopt.manifest import write_sidecar
+
+    path = Path(path)
+    meta = dict(result.manifest)
+    meta.update(schema=SCAN_SCHEMA, params=result.params.to_dict(), grid=result.grid)
+    if path.suffix == ".npz":
+        np.savez(
+            path,
+            ops=result.ops,
+            freqs=result.freqs,
+            Z=result.Z,
+            stable_eigen=result.stable_eigen,
+            margin_eigen=result.margin_eigen,
+            critical_hz=result.critical_hz,
+            stable_gnc=result.stable_gnc,
+            margin_gnc=result.margin_gnc,
+            manifest=np.array(json.dumps(meta, default=str)),
+        )
+        return path
+    if path.suffix != ".csv":
+        raise InvalidParameterError(f"scan output must end in .npz or .csv; got {path.name!r}")
+    n, F = result.Z.shape[:2]
+    rep = np.repeat(np.arange(n), F)
+    cols = {
+        "vd": result.ops[rep, 0],
+        "id": result.ops[rep, 1],
+        "iq": result.ops[rep, 2],
+        "fp": np.tile(result.freqs, n),
+    }
+    for a, b, name in ((0, 0, "dd"), (0, 1, "dq"), (1, 0, "qd"), (1, 1, "qq")):
+        z = result.Z[:, :, a, b].ravel()
+        cols[f"Z{name}_re"] = z.real
+        cols[f"Z{name}_im"] = z.imag
+    cols["stable_eigen"] = result.stable_eigen[rep].astype(int)
+    cols["margin_eigen"] = result.margin_eigen[rep]
+    cols["stable_gnc"] = result.stable_gnc[rep].astype(int)
+    data = np.column_stack(list(cols.values()))
+    fmt = ["%.6g"] * 4 + ["%.10g"] * 8 + ["%d", "%.6g", "%d"]
+    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt=fmt)
+    write_sidecar(path, meta)
+    return path
+
+
+def load_scan(path: str | Path) -> ScanResult:
+    """Read a ``.npz`` scan written by :func:`save_scan`; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"scan file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            meta = json.loads(str(d["manifest"]))
+            arrays = {k: d[k] for k in d.files if k != "manifest"}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputFileError(f"{str(path)!r} is not a cisopt scan (.npz): {exc}") from None
+    if meta.get("schema") != SCAN_SCHEMA:
+        raise InputFileError(
+            f"{str(path)!r} has schema {meta.get('schema')!r}; expected {SCAN_SCHEMA!r}"
+        )
+    return ScanResult(
+        params=VSCParams.from_dict(meta["params"]),
+        grid=meta["grid"],
+        manifest=meta,
+        **arrays,
+    )
+
+
+def scan_config(grid: ScanGrid, params: VSCParams) -> dict[str, Any]:
+    """The configuration recorded in a scan's manifest."""
+    return {"grid": grid.to_dict(), "params": asdict(params)}
