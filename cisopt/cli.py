@@ -251,8 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", default="paper-count", choices=sorted(GRID_PRESETS),
                    help="grid preset (default: paper-count = 21 x 21 x 41 = 18,081 points)")
     p.add_argument("--vd", help="override the vd axis, START:STOP:STEP (V)")
-    p.add_argument("--id", help="override the id axis, START:STOP:STEP (A)")
-    p.add_argument("--iq", help="override the iq axis, START:STOP:STEP (A)")
+    p.add_argument("--id", help="override the id axis, START:STOP:STEP (A); write "
+                   "--id=-20:20:1 when START is negative")
+    p.add_argument("--iq", help="override the iq axis, START:STOP:STEP (A), e.g. --iq=-20:20:1")
     p.add_argument("--fp", help="override the frequency axis, START:STOP:STEP (Hz)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_scan)

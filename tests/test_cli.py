@@ -1,0 +1,144 @@
+"""The command line: label and scan, including bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cisopt.cli import main
+from cisopt.model.impedance import impedance_analytic
+from cisopt.model.labels import label
+from cisopt.model.scan import load_scan
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_console_script_help():
+    for verb in ("label", "scan"):
+        exe = Path(sys.executable).parent / "cisopt"
+        out = subprocess.run([str(exe), verb, "--help"], capture_output=True, text=True)
+        assert out.returncode == 0 and "usage: cisopt" in out.stdout
+
+
+def test_label_single_point(capsys):
+    assert main(["label", "--vd", "171.5", "--id", "18", "--iq", "-8.7"]) == 0
+    assert "UNSTABLE by eigen" in capsys.readouterr().out
+    assert main(["label", "--vd", "171.5", "--id", "13.1", "--iq", "-6.3",
+                 "--method", "gnc", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["stable"] == "1" and float(res["margin"]) > 0
+
+
+@pytest.mark.parametrize("method", ["eigen", "gnc", "gnc-band"])
+def test_label_csv_round_trip(tmp_path, method):
+    rng = np.random.default_rng(3)
+    ops = np.column_stack([rng.uniform(100, 200, 40), rng.uniform(-20, 20, 40),
+                           rng.uniform(-20, 20, 40)])
+    lines = ["name,vd,id,iq"] + [f"p{k},{a},{b},{c}" for k, (a, b, c) in enumerate(ops)]
+    src = _write(tmp_path / "ops.csv", "\n".join(lines) + "\n")
+    out = tmp_path / "out.csv"
+    assert main(["label", "--input", str(src), "--output", str(out), "--method", method]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 40 and rows[0]["name"] == "p0"  # nothing dropped, columns kept
+    ref = label(ops, method)
+    assert [int(r["stable"]) for r in rows] == ref.stable.astype(int).tolist()
+    assert np.allclose([float(r["margin"]) for r in rows], ref.margin, rtol=1e-5, atol=1e-9)
+    manifest = json.loads((tmp_path / "out.csv.manifest.json").read_text())
+    assert manifest["config"]["method"] == method
+    assert {"git_revision", "versions", "command", "machine"} <= manifest.keys()
+    assert manifest["versions"]["numpy"] == np.__version__
+
+
+def test_label_param_override_changes_the_answer(capsys):
+    args = ["label", "--vd", "171.5", "--id", "18", "--iq", "-8.7", "--json"]
+    main(args)
+    assert json.loads(capsys.readouterr().out)["stable"] == "0"
+    main(args + ["--param", "Lg=0.005"])  # a stiffer grid
+    assert json.loads(capsys.readouterr().out)["stable"] == "1"
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("vd,id\n150,1\n", "missing column(s) iq"),
+        ("vd,id,iq\n150,1,2\n0,1,2\n", "vd must be a finite float > 0 V (line 3"),
+        ("vd,id,iq\n150,nan,2\n", "id must be a finite number (line 2"),
+        ("vd,id,iq\n150,1,abc\n", "row 2 column iq must be a number; got 'abc'"),
+        ("vd,id,iq\n", "no operating points"),
+    ],
+)
+def test_label_bad_input_exits_clearly(tmp_path, capsys, text, needle):
+    src = _write(tmp_path / "bad.csv", text)
+    out = tmp_path / "out.csv"
+    assert main(["label", "--input", str(src), "--output", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err, err
+    assert not out.exists()  # nothing half-written
+
+
+def test_label_missing_file_and_unknown_param(tmp_path, capsys):
+    assert main(["label", "--input", str(tmp_path / "nope.csv")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["label", "--vd", "150", "--id", "1", "--iq", "1", "--param", "Lgg=1"]) == 2
+    assert "did you mean 'Lg'" in capsys.readouterr().err
+    assert main(["label", "--vd", "-150", "--id", "1", "--iq", "1"]) == 2
+    assert "vd must be a finite float > 0 V" in capsys.readouterr().err
+
+
+def test_label_nonfinite_single_point(capsys):
+    assert main(["label", "--vd", "150", "--id", "nan", "--iq", "1"]) == 2
+    assert "id must be a finite number" in capsys.readouterr().err
+
+
+def test_scan_small_grid_npz_and_csv(tmp_path):
+    out = tmp_path / "scan.npz"
+    args = ["scan", "--vd", "150:170:10", "--id", "0:18:9", "--iq=-10:10:10",
+            "--fp", "1:5:1", "--output"]
+    assert main(args + [str(out)]) == 0
+    res = load_scan(out)
+    assert res.ops.shape == (27, 3) and res.Z.shape == (27, 5, 2, 2)
+    Za = impedance_analytic(res.ops, res.freqs)
+    rel = np.abs(res.Z - Za) / np.linalg.norm(Za, axis=(-2, -1), keepdims=True)
+    assert rel.max() < 1e-6
+    assert (res.stable_eigen == label(res.ops, "eigen").stable).all()
+    assert res.manifest["schema"] == "cisopt.scan/1" and res.manifest["grid"]["fp"] == "1:5:1"
+    out_csv = tmp_path / "scan.csv"
+    assert main(args + [str(out_csv)]) == 0
+    rows = list(csv.DictReader(out_csv.open()))
+    assert len(rows) == 27 * 5
+    assert (tmp_path / "scan.csv.manifest.json").exists()
+    z0 = complex(float(rows[0]["Zdd_re"]), float(rows[0]["Zdd_im"]))
+    assert abs(z0 - Za[0, 0, 0, 0]) < 1e-6 * abs(Za[0, 0, 0, 0])
+
+
+def test_scan_bad_axis(tmp_path, capsys):
+    assert main(["scan", "--output", str(tmp_path / "x.npz"), "--vd", "200:100:5"]) == 2
+    assert "vd needs finite START <= STOP" in capsys.readouterr().err
+    assert main(["scan", "--output", str(tmp_path / "x.npz"), "--fp", "1-100"]) == 2
+    assert "fp must be START:STOP:STEP" in capsys.readouterr().err
+
+
+def test_load_scan_errors_name_the_file(tmp_path):
+    from cisopt.errors import InputFileError
+
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(InputFileError, match="bad.npz"):
+        load_scan(bad)
+    with pytest.raises(InputFileError, match="does not exist"):
+        load_scan(tmp_path / "missing.npz")
+
+
+def test_module_entry_point():
+    out = subprocess.run([sys.executable, "-m", "cisopt.cli", "--version"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.startswith("cisopt ")
