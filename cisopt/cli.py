@@ -192,8 +192,9 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     print(f"scan: {ops.shape[0]} operating points x {f.size} frequencies "
           f"(grid {args.grid}: {grid.to_dict()})", file=sys.stderr)
     t0 = time.perf_counter()
-    manifest = build_manifest(kind="scan", config=scan_config(grid, params))
-    res = run_scan(grid, params, progress=_Progress("impedance"), manifest=manifest)
+    manifest = build_manifest(kind="scan", config=scan_config(grid, params, args.impedance))
+    res = run_scan(grid, params, impedance_method=args.impedance,
+                   progress=_Progress("impedance"), manifest=manifest)
     path = save_scan(res, args.output)
     n_st = int(res.stable_eigen.sum())
     agree = float((res.stable_eigen == res.stable_gnc).mean())
@@ -244,7 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
         "scan",
         help="multi-operating-point impedance scan (the MOP dataset)",
         description="Scan the converter's dq impedance Zdq(o, fp), measured by two "
-        "independent injections, over an operating grid x perturbation frequencies, "
+        "independent injections or analytically, over an operating grid x perturbation "
+        "frequencies, "
         "with eigenvalue and full-GNC labels. Writes .npz (default) or tidy .csv.",
     )
     p.add_argument("--output", required=True, help="output file (.npz or .csv)")
@@ -255,6 +257,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "--id=-20:20:1 when START is negative")
     p.add_argument("--iq", help="override the iq axis, START:STOP:STEP (A), e.g. --iq=-20:20:1")
     p.add_argument("--fp", help="override the frequency axis, START:STOP:STEP (Hz)")
+    p.add_argument("--impedance", choices=("analytic", "injection"), default="analytic",
+                   help="how Zdq is obtained: analytic from the linear model (default, exact) "
+                   "or two voltage injections into the closed system (the paper's "
+                   "measurement; equal up to round-off)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_scan)
     return parser

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cisopt.cli import main
-from cisopt.model.impedance import impedance_analytic
+from cisopt.model.impedance import admittance_analytic, impedance_analytic
 from cisopt.model.labels import label
 from cisopt.model.scan import load_scan
 
@@ -107,8 +107,15 @@ def test_scan_small_grid_npz_and_csv(tmp_path):
     res = load_scan(out)
     assert res.ops.shape == (27, 3) and res.Z.shape == (27, 5, 2, 2)
     Za = impedance_analytic(res.ops, res.freqs)
-    rel = np.abs(res.Z - Za) / np.linalg.norm(Za, axis=(-2, -1), keepdims=True)
-    assert rel.max() < 1e-6
+    assert np.array_equal(res.Z, Za) and res.manifest["config"]["impedance"] == "analytic"
+    out_inj = tmp_path / "scan_inj.npz"
+    assert main(args + [str(out_inj), "--impedance", "injection"]) == 0
+    # compare admittances: Zdq itself is near-singular where the converter is
+    # an almost ideal current source (|Zdq| up to 1e12 Ohm at 1 Hz)
+    Yi = -np.linalg.inv(load_scan(out_inj).Z)
+    Ya = admittance_analytic(res.ops, res.freqs)
+    rel = np.abs(Yi - Ya) / np.linalg.norm(Ya, axis=(-2, -1), keepdims=True)
+    assert rel.max() < 1e-8
     assert (res.stable_eigen == label(res.ops, "eigen").stable).all()
     assert res.manifest["schema"] == "cisopt.scan/1" and res.manifest["grid"]["fp"] == "1:5:1"
     out_csv = tmp_path / "scan.csv"

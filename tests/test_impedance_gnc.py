@@ -44,17 +44,19 @@ def test_analytic_equals_two_voltage_injections(opts):
     p = VSCParams(**opts)
     Za = impedance_analytic(OPS, FREQS, p)
     Zi = impedance_by_injection(OPS, FREQS, p, injection="voltage")
-    # round-off: the injection route inverts I, so the bound scales with cond(Zdq)
+    # Zdq is near-singular where the converter is almost an ideal current
+    # source, so the round-off bound scales with its condition number; the
+    # admittances agree to round-off outright.
     cond = np.linalg.cond(Za)[..., None, None]
     assert (_rel(Zi, Za) < 1e-11 * cond).all()
+    assert _rel(np.linalg.inv(Zi), np.linalg.inv(Za)).max() < 1e-9
 
 
 def test_analytic_equals_two_current_injections_away_from_f0():
     f = FREQS[FREQS != 50.0]
     Za = impedance_analytic(OPS, f)
     Zi = impedance_by_injection(OPS, f, injection="current")
-    cond = np.linalg.cond(Za)[..., None, None]
-    assert (_rel(Zi, Za) < 1e-11 * cond).all()
+    assert _rel(np.linalg.inv(Zi), np.linalg.inv(Za)).max() < 1e-9
 
 
 @pytest.mark.parametrize("decoupling", [True, False])

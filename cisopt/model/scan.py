@@ -28,7 +28,7 @@ import numpy as np
 
 from cisopt.errors import InputFileError, InvalidParameterError, did_you_mean
 from cisopt.model.gnc import gnc_full
-from cisopt.model.impedance import impedance_by_injection
+from cisopt.model.impedance import impedance_analytic, impedance_by_injection
 from cisopt.model.params import VSCParams
 from cisopt.model.stability import eigen_stability
 from cisopt.model.vsc import GridFollowingVSC
@@ -43,6 +43,9 @@ __all__ = [
     "save_scan",
     "load_scan",
     "SCAN_SCHEMA",
+    "IMPEDANCE_METHODS",
+    "get_grid",
+    "scan_config",
 ]
 
 SCAN_SCHEMA = "cisopt.scan/1"
@@ -161,8 +164,12 @@ class ScanResult:
     Attributes:
         ops: ``(n, 3)`` operating points (vd, id, iq).
         freqs: ``(F,)`` perturbation frequencies (Hz).
-        Z: ``(n, F, 2, 2)`` complex converter impedance (Ohm), "measured" by
-            two voltage injections (:func:`impedance_by_injection`).
+        Z: ``(n, F, 2, 2)`` complex converter impedance (Ohm), by
+            ``impedance_method``: ``"analytic"`` (default, exact) or
+            ``"injection"`` (two voltage injections as the paper measures;
+            equal to the analytic one up to round-off amplified by the
+            condition number of Zdq, ~1e4-1e7 at 1 Hz where the converter is
+            a near-ideal current source).
         stable_eigen, margin_eigen, critical_hz: Ground-truth labels.
         stable_gnc, margin_gnc: Full-GNC labels.
         params: The system parameters.
@@ -183,10 +190,14 @@ class ScanResult:
     manifest: dict[str, Any]
 
 
+IMPEDANCE_METHODS = ("analytic", "injection")
+
+
 def run_scan(
     grid: ScanGrid,
     params: VSCParams | None = None,
     *,
+    impedance_method: str = "analytic",
     chunk: int = 2000,
     progress: Any = None,
     manifest: dict[str, Any] | None = None,
@@ -195,6 +206,12 @@ def run_scan(
 
     ``progress`` is an optional callable ``progress(done, total)``.
     """
+    if impedance_method not in IMPEDANCE_METHODS:
+        raise InvalidParameterError(
+            f"impedance_method must be one of {IMPEDANCE_METHODS}; got {impedance_method!r}"
+            + did_you_mean(impedance_method, IMPEDANCE_METHODS)
+        )
+    zfun = impedance_analytic if impedance_method == "analytic" else impedance_by_injection
     model = GridFollowingVSC(params)
     ops = grid.operating_points()
     f = grid.frequencies()
@@ -202,7 +219,7 @@ def run_scan(
     Z = np.empty((n, f.size, 2, 2), dtype=complex)
     for start in range(0, n, chunk):
         sl = slice(start, min(n, start + chunk))
-        Z[sl] = impedance_by_injection(ops[sl], f, model=model)
+        Z[sl] = zfun(ops[sl], f, model=model)
         if progress is not None:
             progress(sl.stop, n)
     eig = eigen_stability(ops, model=model)
@@ -294,6 +311,8 @@ def load_scan(path: str | Path) -> ScanResult:
     )
 
 
-def scan_config(grid: ScanGrid, params: VSCParams) -> dict[str, Any]:
+def scan_config(
+    grid: ScanGrid, params: VSCParams, impedance_method: str = "analytic"
+) -> dict[str, Any]:
     """The configuration recorded in a scan's manifest."""
-    return {"grid": grid.to_dict(), "params": asdict(params)}
+    return {"grid": grid.to_dict(), "params": asdict(params), "impedance": impedance_method}
