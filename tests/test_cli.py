@@ -115,7 +115,7 @@ def test_scan_small_grid_npz_and_csv(tmp_path):
     Yi = -np.linalg.inv(load_scan(out_inj).Z)
     Ya = admittance_analytic(res.ops, res.freqs)
     rel = np.abs(Yi - Ya) / np.linalg.norm(Ya, axis=(-2, -1), keepdims=True)
-    assert rel.max() < 1e-8
+    assert rel.max() < 1e-6  # round-off of the 12x12 closed-loop solve at 1 Hz
     assert (res.stable_eigen == label(res.ops, "eigen").stable).all()
     assert res.manifest["schema"] == "cisopt.scan/1" and res.manifest["grid"]["fp"] == "1:5:1"
     out_csv = tmp_path / "scan.csv"
