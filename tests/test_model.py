@@ -8,14 +8,14 @@ import math
 import control
 import numpy as np
 import pytest
-from cisopt.testing import MODEL_OPTION_SETS as OPTION_SETS
-from cisopt.testing import operating_points
 from hypothesis import given, settings
 
 from cisopt.errors import InvalidOperatingPointError
 from cisopt.model import GridFollowingVSC, VSCParams
 from cisopt.model.stability import eigen_stability
 from cisopt.model.vsc import pade_realization
+from cisopt.testing import MODEL_OPTION_SETS as OPTION_SETS
+from cisopt.testing import operating_points
 
 OPS = [(155.6, 10.0, 0.0), (171.5, 13.1, -6.3), (120.0, -15.0, 12.0), (190.0, 5.0, -18.0)]
 
@@ -92,7 +92,9 @@ def test_batched_eigenvalues_match_python_control(random_ops):
     r = eigen_stability(sel, model=m, return_poles=True)
     for k, op in enumerate(sel):
         poles = m.closed_loop_state_space(op).poles()
-        assert np.allclose(np.sort_complex(poles), np.sort_complex(r.poles[k]), rtol=1e-8, atol=1e-6)
+        assert np.allclose(
+            np.sort_complex(poles), np.sort_complex(r.poles[k]), rtol=1e-8, atol=1e-6
+        )
         assert (poles.real.max() < 0) == r.stable[k]
         assert math.isclose(-poles.real.max(), r.margin[k], rel_tol=1e-8, abs_tol=1e-8)
 
@@ -110,7 +112,7 @@ def test_region_shrinks_and_nests_as_grid_weakens(random_ops):
         if prev is not None:
             assert not (s & ~prev).any(), "a weaker grid made a point stable"
         prev = s
-    assert all(a > b for a, b in zip(fractions[1:], fractions[2:])) and fractions[0] >= fractions[1]
+    assert fractions[0] >= fractions[1] > fractions[2] > fractions[3]
 
 
 def test_static_pll_limit(random_ops):

@@ -232,10 +232,12 @@ def impedance_time_domain(
     multisine of all ``freqs`` (Schroeder phases, ``amplitude`` per tone:
     default 1 V for a series voltage injection, 0.2 A for a current injected
     into the PCC node; see :func:`impedance_by_injection`) applied to the
-    converter-grid system, starting from the equilibrium. After ``settle`` seconds the PCC voltage and converter
-    current are sampled over ``window`` seconds and the phasors at each
-    frequency taken by a Hann-windowed DFT. Every frequency must be a multiple
-    of ``2 / window`` so that the tones sit on DFT bins two apart.
+    converter-grid system, starting from the equilibrium. After ``settle``
+    seconds the PCC voltage and converter current are sampled over ``window``
+    seconds and the phasors at each frequency taken by a Hann-windowed DFT.
+    Every frequency must be an integer multiple (>= 2) of ``1 / window`` and
+    the tones at least two DFT bins apart, so that the Hann window neither
+    leaks nor mixes them.
 
     The operating point must be stable (the transient of the slowest mode
     has to decay within ``settle``).
@@ -273,7 +275,9 @@ def impedance_time_domain(
         direction = np.zeros(2)
         direction[axis] = 1.0
 
-        def inj(t: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        def inj(
+            t: float, direction: FloatArray = direction
+        ) -> tuple[FloatArray, FloatArray, FloatArray]:
             """Return (grid-side source voltage, injected current, its derivative)."""
             arg = w * t + phases
             if injection == "voltage":
@@ -284,7 +288,7 @@ def impedance_time_domain(
                 direction * (amplitude * (w * np.cos(arg)).sum()),
             )
 
-        def rhs(t: float, x: FloatArray) -> FloatArray:
+        def rhs(t: float, x: FloatArray, inj=inj) -> FloatArray:
             vg_t, i_inj, di_inj = inj(t)
             return model.closed_loop_dynamics(x, vg_t, ss.i, i_inj, di_inj)[0]
 
