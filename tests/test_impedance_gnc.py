@@ -156,3 +156,18 @@ def test_hardware_facts_by_gnc():
     g = gnc_full([(171.5, 18.0, -8.7), (171.5, 13.1, -6.3)])
     assert g.stable.tolist() == [False, True]
     assert g.resolved.all()
+
+
+def test_full_gnc_counts_open_loop_unstable_poles(random_ops):
+    # With Lf = 1 mH and no feed-forward the current loop is unstable on a
+    # stiff grid (crossover ~13 krad/s against a 150 us delay): L has P = 4
+    # RHP poles, yet the grid's Lg slows the loop and most points are stable.
+    # The GNC must count N = P encirclements there.
+    m = GridFollowingVSC(VSCParams(Lf=1e-3, feedforward="off"))
+    ops = random_ops[:1500]
+    e = eigen_stability(ops, model=m)
+    g = gnc_full(ops, model=m)
+    assert np.all(g.open_loop_rhp == 4)
+    assert e.stable.mean() > 0.5
+    assert np.array_equal(g.encirclements[e.stable], np.full(e.stable.sum(), 4))
+    assert (g.stable == e.stable).mean() >= 0.999
