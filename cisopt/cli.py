@@ -127,16 +127,39 @@ class _Progress:
 
 
 # ------------------------------------------------------------------ verbs
+def _load_region(args: argparse.Namespace, params):
+    from cisopt.region.region import StabilityRegion, default_region_path
+
+    path = args.model or default_region_path()
+    return StabilityRegion.load(path, params)
+
+
+def _label(ops, args, params):
+    from cisopt.model.labels import LabelResult, label
+    from cisopt.model.vsc import as_operating_points
+
+    if args.method != "dnn2":
+        if args.model is not None:
+            raise InputFileError("--model applies to --method dnn2 only")
+        return label(ops, args.method, params)
+    region = _load_region(args, params)
+    ops = as_operating_points(ops)
+    tau = region.tau if args.tau is None else args.tau
+    z = region.logit(ops)
+    p = region.probability(ops)
+    lt = float(np.log(tau / (1 - tau)))
+    return LabelResult("dnn2", ops, z >= lt, z - lt, {"probability": p})
+
+
 def _cmd_label(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest, write_sidecar
-    from cisopt.model.labels import label
 
     params = _params(args)
     single = [args.vd, args.id, args.iq]
     if args.input is None:
         if any(v is None for v in single):
             raise InputFileError("give either --input CSV or all of --vd, --id and --iq")
-        res = label([single], args.method, params)
+        res = _label([single], args, params)
         cols = res.columns()
         if args.json:
             print(json.dumps({k: _fmt(v[0]) for k, v in cols.items()}))
@@ -146,7 +169,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
                 f"{k} {_fmt(v[0])}" for k, v in cols.items()
                 if k not in ("vd", "id", "iq", "stable", "margin")
             )
-            unit = " 1/s" if args.method == "eigen" else ""
+            unit = {"eigen": " 1/s", "dnn2": " (logit - logit tau)"}.get(args.method, "")
             print(
                 f"vd={_fmt(single[0])} V id={_fmt(single[1])} A iq={_fmt(single[2])} A: "
                 f"{state} by {args.method} (margin {_fmt(res.margin[0])}{unit}"
@@ -157,7 +180,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
     if any(v is not None for v in single):
         raise InputFileError("--input cannot be combined with --vd/--id/--iq")
     rows, fields, ops = read_operating_points(args.input)
-    res = label(ops, args.method, params)
+    res = _label(ops, args, params)
     cols = res.columns()
     new = [k for k in cols if k not in ("vd", "id", "iq")]
     out_fields = fields + [k for k in new if k not in fields]
@@ -172,6 +195,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
             build_manifest(
                 kind="labels",
                 config={"method": args.method, "input": str(args.input),
+                        "model": str(args.model) if args.model else None,
                         "params": params.to_dict()},
             ),
         )
@@ -206,6 +230,95 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_region(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest
+    from cisopt.region.pipeline import RegionTrainConfig, train_region
+
+    params = _params(args)
+    cfg = RegionTrainConfig.from_toml(args.config) if args.config else RegionTrainConfig()
+    if args.seed is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, seed=args.seed)
+    t0 = time.perf_counter()
+    region = train_region(
+        cfg, params,
+        log=lambda m: print(m, file=sys.stderr),
+        progress_factory=_Progress,
+    )
+    region.metadata["manifest"] = build_manifest(kind="region", config=cfg.to_dict(),
+                                                 seed=cfg.seed)
+    out = Path(args.output)
+    region.save(out)
+    _print_region_metrics(region)
+    print(f"wrote {out} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+def _print_region_metrics(region) -> None:
+    m = region.metadata.get("metrics", {})
+    ev = m.get("evaluation", {})
+    cal = m.get("calibration", {})
+    print(f"tau = {region.tau:.6g} (calibrated: no truly unstable calibration point "
+          "at or above it)")
+    if cal:
+        print(f"calibration ({cal['n']} points): stable share given up "
+              f"{100 * cal['stable_share_given_up']:.3f} % at tau vs "
+              f"{100 * cal['stable_share_given_up_at_0.5']:.3f} % at 0.5")
+    for key in ("at_tau", "at_0.5"):
+        r = ev.get(key)
+        if not r:
+            continue
+        where = "at tau" if key == "at_tau" else "at 0.5"
+        print(f"evaluation {where} "
+              f"({r['n']} uniform held-out points, eigenvalue truth): accuracy "
+              f"{100 * r['accuracy']:.3f} %, ROC AUC {r['roc_auc']:.6f}, AP "
+              f"{r['average_precision']:.6f}, false-safe {100 * r['false_safe_rate']:.3f} % of "
+              f"unstable ({100 * r['false_safe_share']:.3f} % of all), band |margin| < "
+              f"{ev.get('band_margin_per_s')} 1/s: {r.get('band_n', 0)} points, accuracy "
+              f"{100 * r.get('band_accuracy', float('nan')):.2f} %, false-safe "
+              f"{100 * r.get('band_false_safe_rate', float('nan')):.2f} %")
+    d1 = m.get("dnn1")
+    if d1:
+        print("DNN1 (held-out scan points): |Z| rel. error median "
+              f"{100 * d1['mag_rel_err_median']:.2f} %, p95 {100 * d1['mag_rel_err_p95']:.2f} %; "
+              f"phase error median {d1['phase_err_deg_median']:.2f} deg, "
+              f"p95 {d1['phase_err_deg_p95']:.2f} deg")
+    lab = m.get("dnn1_gnc_labels")
+    if lab:
+        print(f"paper's labels (GNC on DNN1) vs eigenvalues ({lab['n']} points): agreement "
+              f"{100 * lab['agreement']:.2f} %, false-safe {100 * lab['false_safe_share']:.2f} %, "
+              f"false-unsafe {100 * lab['false_unsafe_share']:.2f} %")
+    t = region.metadata.get("timings")
+    if t:
+        print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in t.items()))
+
+
+def _cmd_region(args: argparse.Namespace) -> int:
+    params = _params(args)
+    region = _load_region(args, params)
+    _print_region_metrics(region)
+    if args.plot:
+        from cisopt.region.plot import plot_slices
+
+        scan_ops = None
+        if args.scan:
+            from cisopt.model.scan import load_scan
+
+            scan_ops = load_scan(args.scan).ops
+        path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops)
+        print(f"wrote {path}", file=sys.stderr)
+    if args.roc:
+        from cisopt.region.pipeline import RegionTrainConfig, evaluation_set
+        from cisopt.region.plot import plot_roc_pr
+
+        cfg = RegionTrainConfig.from_dict(region.metadata.get("config", {}))
+        ops, truth = evaluation_set(cfg, region.params)
+        path = plot_roc_pr(truth.stable, region.probability(ops), args.roc)
+        print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``cisopt`` (one subparser per verb)."""
@@ -214,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog="cisopt",
-        description="Converter-grid interaction stability: model, labels, scans.",
+        description="Converter-grid interaction stability: model, labels, scans, regions.",
     )
     from cisopt import __version__
 
@@ -235,8 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vd", type=float, help="PCC d-axis voltage (V, peak phase) of one point")
     p.add_argument("--id", type=float, help="d-axis current (A) of one point")
     p.add_argument("--iq", type=float, help="q-axis current (A) of one point")
-    p.add_argument("--method", choices=LABEL_METHODS, default="eigen",
-                   help="label method (default: eigen)")
+    p.add_argument("--method", choices=(*LABEL_METHODS, "dnn2"), default="eigen",
+                   help="label method (default: eigen); dnn2 uses the learned region")
+    p.add_argument("--model", help="region model file for --method dnn2 (default: the shipped one)")
+    p.add_argument("--tau", type=float, help="threshold for --method dnn2 (default: the model's)")
     p.add_argument("--json", action="store_true", help="print a single point's result as JSON")
     _add_param_option(p)
     p.set_defaults(func=_cmd_label)
@@ -263,6 +378,34 @@ def build_parser() -> argparse.ArgumentParser:
                    "measurement; equal up to round-off)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_scan)
+
+    p = sub.add_parser(
+        "train-region",
+        help="train DNN1 and DNN2 and save a stability region model",
+        description="Scan, train DNN1 (impedance surrogate) and DNN2 (stability "
+        "classifier), calibrate tau, evaluate against eigenvalue truth, save one file.",
+    )
+    p.add_argument("--config", help="TOML file with RegionTrainConfig keys")
+    p.add_argument("--seed", type=int, help="seed of every random draw (overrides the config)")
+    p.add_argument("--output", default="region.npz", help="output model file (default region.npz)")
+    _add_param_option(p)
+    p.set_defaults(func=_cmd_train_region)
+
+    p = sub.add_parser(
+        "region",
+        help="show a region model's metrics; draw its slices and ROC/PR curves",
+        description="Print the metrics recorded in a region model; --plot draws (id, iq) "
+        "slices with the learned and the true boundary; --roc draws ROC and PR curves "
+        "on the held-out evaluation set.",
+    )
+    p.add_argument("--model", help="region model file (default: the shipped one)")
+    p.add_argument("--plot", help="PNG file for the (id, iq) slices")
+    p.add_argument("--vd", type=float, nargs="+", default=[111.6, 151.5, 159.4, 171.5],
+                   help="slice voltages (V; default: the paper's four)")
+    p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
+    p.add_argument("--roc", help="PNG file for the ROC and PR curves")
+    _add_param_option(p)
+    p.set_defaults(func=_cmd_region)
     return parser
 
 

@@ -149,3 +149,28 @@ def test_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "cisopt.cli", "--version"],
                          capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.startswith("cisopt ")
+
+
+def test_label_dnn2_with_shipped_model(tmp_path, capsys):
+    assert main(["label", "--vd", "171.5", "--id", "18", "--iq", "-8.7", "--method", "dnn2",
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["stable"] == "0" and 0.0 <= float(res["probability"]) < 0.5
+    src = _write(tmp_path / "ops.csv", "vd,id,iq\n171.5,13.1,-6.3\n150,0,0\n")
+    out = tmp_path / "out.csv"
+    assert main(["label", "--input", str(src), "--output", str(out), "--method", "dnn2"]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert [r["stable"] for r in rows] == ["1", "1"]
+    assert main(["label", "--vd", "150", "--id", "0", "--iq", "0", "--method", "dnn2",
+                 "--model", str(tmp_path / "none.npz")]) == 2
+    assert "none.npz" in capsys.readouterr().err
+
+
+def test_region_command_prints_and_plots(tmp_path, capsys):
+    png, roc = tmp_path / "slices.png", tmp_path / "roc.png"
+    assert main(["region", "--plot", str(png), "--roc", str(roc), "--vd", "111.6", "171.5"]) == 0
+    out = capsys.readouterr().out
+    assert "accuracy" in out and "tau =" in out
+    assert png.stat().st_size > 10_000 and roc.stat().st_size > 10_000
+    assert main(["region", "--param", "Lg=0.01"]) == 2
+    assert "trained for other system parameters" in capsys.readouterr().err

@@ -10,7 +10,7 @@ stated (11 x 21 x 5 = 1,155 points). Both are offered:
   resolution (1 A) that can resolve the boundary;
 * ``paper-text``: vd 100:200:10, id 0:20:1, iq -20:20:10 - the steps as
   written (1,155 points; only five iq levels);
-* ``charging``: like ``paper-count`` with id -20:20:1 (34,461 points), the
+* ``charging``: like ``paper-count`` with id -20:20:1 (35,301 points), the
   domain the ESS actually visits when it charges (P < 0).
 
 Every preset uses fp 1:100:1 Hz. Each axis can be overridden with a
@@ -171,7 +171,8 @@ class ScanResult:
             condition number of Zdq, ~1e4-1e7 at 1 Hz where the converter is
             a near-ideal current source).
         stable_eigen, margin_eigen, critical_hz: Ground-truth labels.
-        stable_gnc, margin_gnc: Full-GNC labels.
+        stable_gnc, margin_gnc: Full-GNC labels (``None`` when the scan was
+            run with ``gnc_labels=False``).
         params: The system parameters.
         grid: The grid, as strings.
         manifest: Provenance.
@@ -183,8 +184,8 @@ class ScanResult:
     stable_eigen: np.ndarray
     margin_eigen: FloatArray
     critical_hz: FloatArray
-    stable_gnc: np.ndarray
-    margin_gnc: FloatArray
+    stable_gnc: np.ndarray | None
+    margin_gnc: FloatArray | None
     params: VSCParams
     grid: dict[str, str]
     manifest: dict[str, Any]
@@ -198,13 +199,15 @@ def run_scan(
     params: VSCParams | None = None,
     *,
     impedance_method: str = "analytic",
+    gnc_labels: bool = True,
     chunk: int = 2000,
     progress: Any = None,
     manifest: dict[str, Any] | None = None,
 ) -> ScanResult:
     """Scan the impedance and labels over ``grid``.
 
-    ``progress`` is an optional callable ``progress(done, total)``.
+    ``progress`` is an optional callable ``progress(done, total)``;
+    ``gnc_labels=False`` skips the full-GNC labels (about 1 ms per point).
     """
     if impedance_method not in IMPEDANCE_METHODS:
         raise InvalidParameterError(
@@ -223,7 +226,7 @@ def run_scan(
         if progress is not None:
             progress(sl.stop, n)
     eig = eigen_stability(ops, model=model)
-    gnc = gnc_full(ops, model=model)
+    gnc = gnc_full(ops, model=model) if gnc_labels else None
     return ScanResult(
         ops=ops,
         freqs=f,
@@ -231,8 +234,8 @@ def run_scan(
         stable_eigen=eig.stable,
         margin_eigen=eig.margin,
         critical_hz=eig.critical_hz,
-        stable_gnc=gnc.stable,
-        margin_gnc=gnc.margin,
+        stable_gnc=None if gnc is None else gnc.stable,
+        margin_gnc=None if gnc is None else gnc.margin,
         params=model.params,
         grid=grid.to_dict(),
         manifest=manifest or {},
@@ -251,18 +254,17 @@ def save_scan(result: ScanResult, path: str | Path) -> Path:
     meta = dict(result.manifest)
     meta.update(schema=SCAN_SCHEMA, params=result.params.to_dict(), grid=result.grid)
     if path.suffix == ".npz":
-        np.savez(
-            path,
-            ops=result.ops,
-            freqs=result.freqs,
-            Z=result.Z,
-            stable_eigen=result.stable_eigen,
-            margin_eigen=result.margin_eigen,
-            critical_hz=result.critical_hz,
-            stable_gnc=result.stable_gnc,
-            margin_gnc=result.margin_gnc,
-            manifest=np.array(json.dumps(meta, default=str)),
-        )
+        arrays = {
+            "ops": result.ops,
+            "freqs": result.freqs,
+            "Z": result.Z,
+            "stable_eigen": result.stable_eigen,
+            "margin_eigen": result.margin_eigen,
+            "critical_hz": result.critical_hz,
+        }
+        if result.stable_gnc is not None:
+            arrays.update(stable_gnc=result.stable_gnc, margin_gnc=result.margin_gnc)
+        np.savez(path, manifest=np.array(json.dumps(meta, default=str)), **arrays)
         return path
     if path.suffix != ".csv":
         raise InvalidParameterError(f"scan output must end in .npz or .csv; got {path.name!r}")
@@ -280,9 +282,11 @@ def save_scan(result: ScanResult, path: str | Path) -> Path:
         cols[f"Z{name}_im"] = z.imag
     cols["stable_eigen"] = result.stable_eigen[rep].astype(int)
     cols["margin_eigen"] = result.margin_eigen[rep]
-    cols["stable_gnc"] = result.stable_gnc[rep].astype(int)
+    fmt = ["%.6g"] * 4 + ["%.10g"] * 8 + ["%d", "%.6g"]
+    if result.stable_gnc is not None:
+        cols["stable_gnc"] = result.stable_gnc[rep].astype(int)
+        fmt.append("%d")
     data = np.column_stack(list(cols.values()))
-    fmt = ["%.6g"] * 4 + ["%.10g"] * 8 + ["%d", "%.6g", "%d"]
     np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt=fmt)
     write_sidecar(path, meta)
     return path
@@ -303,6 +307,8 @@ def load_scan(path: str | Path) -> ScanResult:
         raise InputFileError(
             f"{str(path)!r} has schema {meta.get('schema')!r}; expected {SCAN_SCHEMA!r}"
         )
+    arrays.setdefault("stable_gnc", None)
+    arrays.setdefault("margin_gnc", None)
     return ScanResult(
         params=VSCParams.from_dict(meta["params"]),
         grid=meta["grid"],

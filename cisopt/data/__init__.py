@@ -1,0 +1,1 @@
+"""Data shipped with cisopt: the default stability region model."""

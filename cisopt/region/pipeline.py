@@ -1,0 +1,339 @@
+"""`cisopt train-region`: from the impedance scan to a saved stability region.
+
+Pipeline (paper Sec. III-C-1, with the choices documented in the README):
+
+1. **Scan** the converter's impedance over the operating grid
+   (:func:`cisopt.model.scan.run_scan`, default grid ``charging``: id in
+   [-20, 20] A so that charging actions lie inside the learned domain).
+2. **DNN1** learns Zdq(o, fp) from the scan (log-magnitude targets by default).
+3. **Labels** for DNN2 on operating points *denser than the scan*: uniform
+   random points plus points concentrated at the boundary (pairs of nearby
+   points with different labels are bisected). The label source is
+   ``label_source``: ``"dnn1-gnc"`` (the paper's way, GNC on DNN1's
+   impedance) or ``"eigen"`` (closed-loop eigenvalues of the simulator, the
+   ground truth). The default is ``"eigen"`` because the paper's labels are
+   measured to miss the accuracy target (README); ``dnn1-gnc`` labels are
+   always computed on the evaluation set and their agreement reported.
+4. **DNN2** learns P(stable | o) by binary cross-entropy.
+5. **Calibrate tau** on a separate calibration set labelled by eigenvalues:
+   the smallest probability above every truly unstable calibration point
+   (never below 0.5); the stable share given up is reported.
+6. **Evaluate** on >= 20,000 held-out uniform points labelled by eigenvalues:
+   accuracy, ROC AUC, AP, false-safe rate, overall and in the band
+   ``|margin| < band_margin`` around the true boundary.
+
+Every random draw comes from ``seed``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.model.params import VSCParams
+from cisopt.model.scan import get_grid, run_scan
+from cisopt.model.stability import eigen_stability
+from cisopt.model.vsc import GridFollowingVSC
+from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
+from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
+from cisopt.region.metrics import classification_report
+from cisopt.region.region import StabilityRegion
+
+__all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples",
+           "evaluation_set", "LABEL_SOURCES"]
+
+LABEL_SOURCES = ("eigen", "dnn1-gnc")
+
+
+@dataclass(frozen=True)
+class RegionTrainConfig:
+    """Configuration of :func:`train_region` (TOML: the same keys).
+
+    Attributes:
+        seed: Seed of every random draw (splits, samples, weight init).
+        scan_grid: Scan grid preset for DNN1.
+        scan_axes: Axis overrides of the scan grid, e.g. ``{"fp": "1:100:3"}``.
+        train_dnn1: Train DNN1 (needed for ``label_source = "dnn1-gnc"``).
+        dnn1: DNN1 configuration.
+        label_source: ``"eigen"`` or ``"dnn1-gnc"``.
+        vd_range, id_range, iq_range: The operating domain (V, A, A).
+        n_uniform: Uniform random labelled points.
+        n_boundary_seeds: Jittered pairs tried for boundary points.
+        dnn2: DNN2 configuration.
+        n_calibration: Calibration points for tau.
+        n_evaluation: Held-out evaluation points (>= 20,000 by the spec).
+        band_margin: Half-width (1/s) of the boundary band of the evaluation.
+        dnn1_eval_points: Evaluation points on which DNN1-GNC labels are scored.
+    """
+
+    seed: int = 0
+    scan_grid: str = "charging"
+    scan_axes: dict[str, str] = field(default_factory=dict)
+    train_dnn1: bool = True
+    dnn1: DNN1Config = field(default_factory=DNN1Config)
+    label_source: str = "eigen"
+    vd_range: tuple[float, float] = (100.0, 200.0)
+    id_range: tuple[float, float] = (-20.0, 20.0)
+    iq_range: tuple[float, float] = (-20.0, 20.0)
+    n_uniform: int = 150_000
+    n_boundary_seeds: int = 150_000
+    dnn2: DNN2Config = field(default_factory=DNN2Config)
+    n_calibration: int = 20_000
+    n_evaluation: int = 20_000
+    band_margin: float = 0.5
+    dnn1_eval_points: int = 5_000
+
+    def __post_init__(self) -> None:
+        if self.label_source not in LABEL_SOURCES:
+            raise InvalidParameterError(
+                f"label_source must be one of {LABEL_SOURCES}; got {self.label_source!r}"
+                + did_you_mean(self.label_source, LABEL_SOURCES)
+            )
+        if self.label_source == "dnn1-gnc" and not self.train_dnn1:
+            raise InvalidParameterError("label_source = 'dnn1-gnc' needs train_dnn1 = true")
+        for name in ("vd_range", "id_range", "iq_range"):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise InvalidParameterError(f"{name} must be [low, high] with low < high")
+        if self.vd_range[0] <= 0:
+            raise InvalidParameterError("vd_range must lie above 0 V")
+        for name in ("n_uniform", "n_calibration", "n_evaluation"):
+            if getattr(self, name) < 1:
+                raise InvalidParameterError(f"{name} must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dictionary (nested dataclasses as tables)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RegionTrainConfig:
+        """Build from a dictionary (a parsed TOML file); unknown keys raise."""
+        data = dict(data)
+        names = [f.name for f in dataclasses.fields(cls)]
+        for key in data:
+            if key not in names:
+                raise InvalidParameterError(
+                    f"unknown train-region setting {key!r}{did_you_mean(key, names)}"
+                )
+        if "dnn1" in data:
+            data["dnn1"] = _sub(DNN1Config, data["dnn1"], "dnn1")
+        if "dnn2" in data:
+            data["dnn2"] = _sub(DNN2Config, data["dnn2"], "dnn2")
+        for key in ("vd_range", "id_range", "iq_range"):
+            if key in data:
+                data[key] = tuple(float(v) for v in data[key])
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> RegionTrainConfig:
+        """Read a TOML file with the keys of this class."""
+        from cisopt.errors import InputFileError
+
+        path = Path(path)
+        if not path.is_file():
+            raise InputFileError(f"config file {str(path)!r} does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise InputFileError(f"{path.name}: invalid TOML: {exc}") from None
+        return cls.from_dict(data.get("train_region", data))
+
+
+def _sub(cls, data: dict[str, Any], prefix: str):
+    names = [f.name for f in dataclasses.fields(cls)]
+    for key in data:
+        if key not in names:
+            raise InvalidParameterError(
+                f"unknown setting {prefix}.{key}{did_you_mean(key, names)}"
+            )
+    data = dict(data)
+    if "hidden" in data:
+        data["hidden"] = tuple(int(h) for h in data["hidden"])
+    return cls(**data)
+
+
+def sample_domain(config: RegionTrainConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` uniform random operating points of the configured domain."""
+    lo = np.array([config.vd_range[0], config.id_range[0], config.iq_range[0]])
+    hi = np.array([config.vd_range[1], config.id_range[1], config.iq_range[1]])
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+def boundary_samples(
+    label_fn: Callable[[np.ndarray], np.ndarray],
+    config: RegionTrainConfig,
+    rng: np.random.Generator,
+    *,
+    n_seeds: int,
+    scale: tuple[float, float, float] = (4.0, 1.5, 1.5),
+    n_bisect: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points near the boundary of ``label_fn``, found by black-box bisection.
+
+    Pairs ``(x, x + noise)`` whose labels differ straddle the boundary; each
+    pair is bisected ``n_bisect`` times and every evaluated point is kept with
+    its label. Points outside the domain are clipped onto it.
+    """
+    lo = np.array([config.vd_range[0], config.id_range[0], config.iq_range[0]])
+    hi = np.array([config.vd_range[1], config.id_range[1], config.iq_range[1]])
+    a = sample_domain(config, n_seeds, rng)
+    b = np.clip(a + rng.normal(size=a.shape) * np.asarray(scale), lo, hi)
+    la, lb = label_fn(a), label_fn(b)
+    keep = la != lb
+    a, b, la = a[keep], b[keep], la[keep]
+    pts, labs = [a, b], [la, ~la]
+    for _ in range(n_bisect):
+        m = 0.5 * (a + b)
+        lm = label_fn(m)
+        pts.append(m)
+        labs.append(lm)
+        same = lm == la
+        a = np.where(same[:, None], m, a)
+        b = np.where(same[:, None], b, m)
+    return np.concatenate(pts), np.concatenate(labs)
+
+
+def evaluation_set(
+    config: RegionTrainConfig, params: VSCParams | None = None, *, salt: int = 1
+) -> tuple[np.ndarray, Any]:
+    """Held-out uniform points and their eigenvalue truth (seeded by ``seed``, ``salt``)."""
+    rng = np.random.default_rng([config.seed, 7919, salt])
+    n = config.n_evaluation if salt == 1 else config.n_calibration
+    ops = sample_domain(config, n, rng)
+    return ops, eigen_stability(ops, params)
+
+
+def _hash(*arrays: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _dnn1_arrays(net) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for k, lin in enumerate(net.linear_layers()):
+        out[f"W{k}"] = lin.weight.detach().double().numpy().copy()
+        out[f"b{k}"] = lin.bias.detach().double().numpy().copy()
+    for name in ("in_mean", "in_std", "out_mean", "out_std"):
+        out[name] = getattr(net, name).double().numpy().copy()
+    return out
+
+
+def train_region(
+    config: RegionTrainConfig | None = None,
+    params: VSCParams | None = None,
+    *,
+    log: Callable[[str], None] | None = None,
+    progress_factory: Callable[[str], Callable[[int, int], None]] | None = None,
+) -> StabilityRegion:
+    """Run the whole pipeline and return the trained region (not yet saved)."""
+    import torch
+
+    cfg = config or RegionTrainConfig()
+    params = params or VSCParams()
+    model = GridFollowingVSC(params)
+    say = log or (lambda _msg: None)
+    bar = progress_factory or (lambda _label: None)
+    torch.manual_seed(cfg.seed)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    metrics: dict[str, Any] = {}
+    dnn1_net = None
+
+    def eig_label(o: np.ndarray) -> np.ndarray:
+        return eigen_stability(o, model=model).stable
+
+    scan_hash = None
+    if cfg.train_dnn1:
+        t0 = time.perf_counter()
+        grid = get_grid(cfg.scan_grid).with_axes(**cfg.scan_axes)
+        say(f"scan: grid {cfg.scan_grid}, {grid.operating_points().shape[0]} points x "
+            f"{grid.frequencies().size} frequencies")
+        scan = run_scan(grid, params, gnc_labels=False, progress=bar("scan"))
+        scan_hash = _hash(scan.ops, scan.freqs, scan.Z)
+        timings["scan_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        say(f"DNN1: {cfg.dnn1.hidden} sigmoid, {cfg.dnn1.magnitude} magnitudes, "
+            f"{cfg.dnn1.epochs} epochs")
+        fit = train_dnn1(scan.ops, scan.freqs, scan.Z, cfg.dnn1, seed=cfg.seed,
+                         progress=bar("DNN1"))
+        dnn1_net = fit.net
+        metrics["dnn1"] = fit.metrics
+        timings["dnn1_s"] = time.perf_counter() - t0
+
+    def dnn1_label(o: np.ndarray) -> np.ndarray:
+        return dnn1_gnc_labels(dnn1_net, o, magnitude=cfg.dnn1.magnitude, params=params)
+
+    label_fn = eig_label if cfg.label_source == "eigen" else dnn1_label
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([cfg.seed, 104729])
+    uni = sample_domain(cfg, cfg.n_uniform, rng)
+    ops_b, lab_b = boundary_samples(label_fn, cfg, rng, n_seeds=cfg.n_boundary_seeds)
+    ops_tr = np.concatenate([uni, ops_b])
+    lab_tr = np.concatenate([label_fn(uni), lab_b])
+    timings["labels_s"] = time.perf_counter() - t0
+    say(f"labels ({cfg.label_source}): {len(uni)} uniform + {len(ops_b)} boundary points, "
+        f"{100 * lab_tr.mean():.1f} % stable")
+    t0 = time.perf_counter()
+    net, stats = train_dnn2(ops_tr, lab_tr, cfg.dnn2, seed=cfg.seed, progress=bar("DNN2"))
+    timings["dnn2_s"] = time.perf_counter() - t0
+    region = region_from_net(net, params=params)
+
+    # --- calibrate tau on eigenvalue truth
+    cal_ops, cal_truth = evaluation_set(cfg, params, salt=2)
+    p_cal = region.probability(cal_ops)
+    unstable = ~cal_truth.stable
+    p_max_unstable = float(p_cal[unstable].max()) if unstable.any() else 0.0
+    tau = float(min(max(0.5, np.nextafter(p_max_unstable, 1.0)), 1.0 - 1e-12))
+    stable_cal = cal_truth.stable
+    calibration = {
+        "n": int(cal_ops.shape[0]),
+        "tau": tau,
+        "max_p_truly_unstable": p_max_unstable,
+        "stable_share_given_up": float((p_cal[stable_cal] < tau).mean()),
+        "stable_share_given_up_at_0.5": float((p_cal[stable_cal] < 0.5).mean()),
+    }
+    region.tau = tau
+
+    # --- evaluate on held-out eigenvalue truth
+    ev_ops, ev_truth = evaluation_set(cfg, params, salt=1)
+    p_ev = region.probability(ev_ops)
+    band = np.abs(ev_truth.margin) < cfg.band_margin
+    metrics["evaluation"] = {
+        "at_tau": classification_report(ev_truth.stable, p_ev, tau, band),
+        "at_0.5": classification_report(ev_truth.stable, p_ev, 0.5, band),
+        "band_margin_per_s": cfg.band_margin,
+    }
+    metrics["calibration"] = calibration
+    if dnn1_net is not None:
+        sub = ev_ops[: cfg.dnn1_eval_points]
+        lab = dnn1_label(sub)
+        truth = ev_truth.stable[: cfg.dnn1_eval_points]
+        metrics["dnn1_gnc_labels"] = {
+            "n": int(sub.shape[0]),
+            "agreement": float((lab == truth).mean()),
+            "false_safe_share": float((lab & ~truth).mean()),
+            "false_unsafe_share": float((~lab & truth).mean()),
+        }
+    metrics["dnn2_train"] = stats
+    timings["total_s"] = time.perf_counter() - t_start
+    region.metadata = {
+        "config": cfg.to_dict(),
+        "train_data_sha256": _hash(ops_tr, lab_tr.astype(np.uint8)),
+        "scan_sha256": scan_hash,
+        "n_train": int(len(ops_tr)),
+        "metrics": metrics,
+        "timings": timings,
+    }
+    region.dnn1 = _dnn1_arrays(dnn1_net) if dnn1_net is not None else None
+    return region

@@ -1,0 +1,112 @@
+"""Figures of the stability region: (id, iq) slices and ROC/PR curves.
+
+Matplotlib is imported lazily with the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cisopt.model.stability import eigen_stability
+from cisopt.region.metrics import average_precision, pr_curve, roc_auc, roc_curve
+from cisopt.region.region import StabilityRegion
+
+__all__ = ["plot_slices", "plot_roc_pr", "PAPER_SLICES"]
+
+#: The paper's four voltage levels of Figs. 5-6 (V).
+PAPER_SLICES = (111.6, 151.5, 159.4, 171.5)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_slices(
+    region: StabilityRegion,
+    path: str | Path,
+    vds: Sequence[float] = PAPER_SLICES,
+    *,
+    scan_ops: np.ndarray | None = None,
+    points: dict[str, np.ndarray] | None = None,
+    resolution: int = 161,
+    i_range: tuple[float, float] = (-20.0, 20.0),
+) -> Path:
+    """Draw (id, iq) slices: learned boundary (DNN2 = tau), true boundary, points.
+
+    ``scan_ops`` (scanned operating points within 1 V of a slice) are drawn as
+    dots; ``points`` maps a legend label to ``(n, 3)`` points to mark.
+    """
+    plt = _plt()
+    g = np.linspace(*i_range, resolution)
+    ID, IQ = np.meshgrid(g, g, indexing="xy")
+    n = len(vds)
+    cols = min(n, 2)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.6 * rows), squeeze=False)
+    for ax, vd in zip(axes.ravel(), vds, strict=False):
+        ops = np.column_stack([np.full(ID.size, vd), ID.ravel(), IQ.ravel()])
+        p = region.probability(ops).reshape(ID.shape)
+        truth = eigen_stability(ops, region.params).margin.reshape(ID.shape)
+        ax.contourf(ID, IQ, (truth > 0).astype(float), levels=[-0.5, 0.5, 1.5],
+                    colors=["#f4c7c3", "#d2e8d4"], alpha=0.9)
+        ax.contour(ID, IQ, truth, levels=[0.0], colors="k", linewidths=1.6)
+        ax.contour(ID, IQ, p, levels=[region.tau], colors="tab:blue", linewidths=1.6,
+                   linestyles="--")
+        if scan_ops is not None:
+            sel = np.abs(scan_ops[:, 0] - vd) <= 1.0
+            ax.plot(scan_ops[sel, 1], scan_ops[sel, 2], ".", ms=1.5, color="0.45")
+        for k, (label, pts) in enumerate((points or {}).items()):
+            pts = np.asarray(pts)
+            sel = np.abs(pts[:, 0] - vd) <= 1e-6
+            ax.plot(pts[sel, 1], pts[sel, 2], "oxs^v"[k % 5], ms=6, label=label)
+        ax.set_title(f"vd = {vd:g} V")
+        ax.set_xlabel("id (A)")
+        ax.set_ylabel("iq (A)")
+        ax.set_aspect("equal")
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    handles = [
+        plt.Line2D([], [], color="k", lw=1.6, label="true boundary (eigenvalues)"),
+        plt.Line2D([], [], color="tab:blue", lw=1.6, ls="--",
+                   label=f"learned boundary (DNN2 = {region.tau:.3g})"),
+    ]
+    extra, labels = axes.ravel()[0].get_legend_handles_labels()
+    fig.legend(handles + extra, [h.get_label() for h in handles] + labels,
+               loc="lower center", ncol=2 + len(labels), frameon=False)
+    fig.suptitle("Stability region slices: green stable, red unstable (ground truth)")
+    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_roc_pr(truth: np.ndarray, prob: np.ndarray, path: str | Path) -> Path:
+    """ROC and precision-recall curves of DNN2 against the eigenvalue truth."""
+    plt = _plt()
+    fpr, tpr, _ = roc_curve(truth, prob)
+    prec, rec, _ = pr_curve(truth, prob)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.3))
+    a.plot(fpr, tpr, color="tab:blue")
+    a.plot([0, 1], [0, 1], ":", color="0.5")
+    a.set_xlabel("false positive rate (unstable called stable)")
+    a.set_ylabel("true positive rate")
+    a.set_title(f"ROC, AUC = {roc_auc(truth, prob):.5f}")
+    b.plot(rec, prec, color="tab:orange")
+    b.set_xlabel("recall (stable)")
+    b.set_ylabel("precision")
+    b.set_title(f"PR, AP = {average_precision(truth, prob):.5f}")
+    b.set_ylim(min(0.9, float(prec.min())), 1.001)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
