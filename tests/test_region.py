@@ -201,3 +201,16 @@ def test_shipped_model_meets_its_recorded_targets(shipped):
     truth = eigen_stability(ops, shipped.params).stable
     acc = (shipped.is_safe(ops) == truth).mean()
     assert abs(acc - m["accuracy"]) < 0.003
+
+
+def test_pipeline_is_deterministic_for_a_seed():
+    cfg = RegionTrainConfig(
+        seed=2, train_dnn1=False, n_uniform=3000, n_boundary_seeds=2000,
+        dnn2=DNN2Config(hidden=(8, 8), epochs=2, batch_size=512),
+        n_calibration=1000, n_evaluation=1000,
+    )
+    a, b = train_region(cfg), train_region(cfg)
+    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])
+               for x, y in zip(a.weights, b.weights, strict=True))
+    assert a.tau == b.tau
+    assert a.metadata["train_data_sha256"] == b.metadata["train_data_sha256"]

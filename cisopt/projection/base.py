@@ -1,0 +1,456 @@
+r"""The projection contract: operating limits, result type, and the base class.
+
+The admissible set (paper eq. 13) at time t is
+``A(t) = A_stab(t) ∩ A_op(t)``:
+
+* ``A_op(t)`` (eqs. 3-10): ``|P| <= Pmax``, ``|Q| <= Qmax``, the converter
+  current limit ``sqrt(P^2 + Q^2) / vd <= imax``, the charge and discharge
+  power the SOC allows over the next interval
+  (``P <= (SOC - SOC_min) E eta_d / dt``, ``-P <= (SOC_max - SOC) E / (eta_c dt)``),
+  and the measured ``vd`` in ``[vmin, vmax]``;
+* ``A_stab(t)`` (eq. 12): ``DNN2(vd, P/vd, Q/vd) >= tau`` at the measured vd.
+
+**Why a plane, not the paper's sphere.** The paper's Algorithm 1 searches a
+sphere in ``(vd, id, iq)`` around the tentative operating point. But ``vd``
+is *measured*, not commanded: the converter chooses only ``(P, Q)``, i.e.
+``(id, iq)`` at the present ``vd``. A projected point with another ``vd``
+cannot be executed. cisopt therefore projects in the ``(id, iq)`` plane at
+the measured ``vd`` - the paper's sphere intersected with the plane
+``vd = vd(t)`` - and the distance is ``||i - i_u||`` in A (``vd`` times it in
+W/var). (When the executed injection then moves ``vd`` through ``Lg``, the
+environment checks the operating point that actually occurs.)
+
+Every projector implements one hook, :meth:`Projector._project`, on
+validated, batched currents. :meth:`Projector.project` validates, converts
+(P, Q) to currents, times the call, applies the final guarantee check and
+the fallback chain, and returns a :class:`ProjectionResult`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, ClassVar
+
+import numpy as np
+
+from cisopt.errors import InvalidOperatingPointError, InvalidParameterError, did_you_mean
+from cisopt.region.region import StabilityRegion
+
+__all__ = [
+    "Status",
+    "OperatingLimits",
+    "Bounds",
+    "HookResult",
+    "ProjectionResult",
+    "Projector",
+    "Guarantee",
+]
+
+
+class Status(enum.IntEnum):
+    """Closed set of projection outcomes."""
+
+    UNCHANGED = 0  #: the tentative action was admissible and is executed as is
+    PROJECTED = 1  #: the method moved the action into the admissible set
+    FALLBACK = 2  #: the method failed; a designated, checked safe action is executed
+    INFEASIBLE = 3  #: no admissible action was found; zero power is executed
+
+
+class Guarantee(enum.Enum):
+    """What a projector's output is checked against before it is returned."""
+
+    BOX = "box"  #: only the action box |P| <= Pmax, |Q| <= Qmax (the `none` filter)
+    LIMITS = "limits"  #: A_op (the paper's "ESS without stability consideration")
+    STABILITY = "stability"  #: A_op and S_tau (DNN2 >= tau)
+    TRUTH = "truth"  #: A_op and eigenvalue stability (the white-box oracle)
+
+
+@dataclass(frozen=True)
+class OperatingLimits:
+    """Operating limits A_op of the ESS converter (paper eqs. 3-10).
+
+    Defaults fit the paper's scan ranges: currents within 20 A and vd within
+    100-200 V. SOC limits apply only when a SOC is passed to ``project``.
+
+    Attributes:
+        p_max: Rated active power Pmax (W).
+        q_max: Reactive capability Qmax (var).
+        i_max: Converter current rating (A), ``sqrt(id^2 + iq^2) <= i_max``.
+        v_min, v_max: Voltage operating range of vd (V).
+        soc_min, soc_max: SOC bounds (fraction).
+        energy: Energy capacity E (J).
+        eta_c, eta_d: Charging and discharging efficiency.
+        dt: Decision interval over which the SOC bounds must hold (s).
+
+    Example:
+        >>> OperatingLimits().i_max
+        20.0
+    """
+
+    p_max: float = 3000.0
+    q_max: float = 3000.0
+    i_max: float = 20.0
+    v_min: float = 100.0
+    v_max: float = 200.0
+    soc_min: float = 0.1
+    soc_max: float = 0.9
+    energy: float = 3.6e6
+    eta_c: float = 0.95
+    eta_d: float = 0.95
+    dt: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"{f.name} must be a finite number > 0; got {v!r}")
+        if not self.v_min < self.v_max:
+            raise InvalidParameterError(
+                f"v_min must be below v_max; got {self.v_min} and {self.v_max}"
+            )
+        if not 0 <= self.soc_min < self.soc_max <= 1:
+            raise InvalidParameterError(
+                f"need 0 <= soc_min < soc_max <= 1; got {self.soc_min}, {self.soc_max}"
+            )
+        if self.eta_c > 1 or self.eta_d > 1:
+            raise InvalidParameterError("eta_c and eta_d must lie in (0, 1]")
+
+    def replace(self, **changes: Any) -> OperatingLimits:
+        """Copy with changes; unknown names raise."""
+        names = [f.name for f in fields(self)]
+        for k in changes:
+            if k not in names:
+                raise InvalidParameterError(f"unknown limit {k!r}{did_you_mean(k, names)}")
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """A_op at each point, in currents: ``id in [id_lo, id_hi]``, ``|iq| <= iq_max``, disc."""
+
+    vd: np.ndarray
+    id_lo: np.ndarray
+    id_hi: np.ndarray
+    iq_max: np.ndarray
+    i_max: float
+
+    def contains(self, i: np.ndarray, tol: float = 1e-7) -> np.ndarray:
+        """Membership of ``(n, 2)`` currents (with a small tolerance)."""
+        return (
+            (i[:, 0] >= self.id_lo - tol)
+            & (i[:, 0] <= self.id_hi + tol)
+            & (np.abs(i[:, 1]) <= self.iq_max + tol)
+            & (np.hypot(i[:, 0], i[:, 1]) <= self.i_max + tol)
+        )
+
+    def __getitem__(self, k: slice | np.ndarray | int) -> Bounds:
+        sel = np.atleast_1d(np.arange(self.vd.size)[k])
+        return Bounds(self.vd[sel], self.id_lo[sel], self.id_hi[sel], self.iq_max[sel],
+                      self.i_max)
+
+    def __len__(self) -> int:
+        return int(self.vd.size)
+
+
+@dataclass
+class HookResult:
+    """What a projector's hook returns for a batch (arrays of length n).
+
+    ``ok`` is False where the method failed (solver not converged, NaN, no
+    candidate found); ``reason`` says why. The base class then runs the
+    fallback chain for those points.
+    """
+
+    i: np.ndarray
+    ok: np.ndarray
+    evals: np.ndarray
+    iterations: np.ndarray
+    reason: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class ProjectionResult:
+    """Result of projecting a batch of tentative actions.
+
+    Attributes:
+        action: Executed actions ``(n, 2)``: (P in W, Q in var).
+        op: Executed operating points ``(n, 3)``: (vd, id, iq).
+        raw_op: Tentative operating points ``(n, 3)``.
+        status: :class:`Status` value per point (int8 array; compare with
+            ``Status.PROJECTED`` etc., or ``Status(res.status[k]).name``).
+        distance: ``||i - i_u||`` (A) moved.
+        evals: DNN2 (or eigenvalue, for the oracle) point evaluations.
+        iterations: Method iterations (bisection steps, solver iterations).
+        wall_time: Wall time of the whole call (s).
+        reason: Why a fallback or infeasibility happened ('' otherwise).
+        method: Name of the projector.
+    """
+
+    action: np.ndarray
+    op: np.ndarray
+    raw_op: np.ndarray
+    status: np.ndarray
+    distance: np.ndarray
+    evals: np.ndarray
+    iterations: np.ndarray
+    wall_time: float
+    reason: tuple[str, ...]
+    method: str
+
+    def __len__(self) -> int:
+        return int(self.status.size)
+
+    @property
+    def time_per_action(self) -> float:
+        """Wall time divided by the batch size (s)."""
+        return self.wall_time / max(len(self), 1)
+
+    def counts(self) -> dict[str, int]:
+        """Number of points per status name."""
+        return {s.name.lower(): int((self.status == s).sum()) for s in Status}
+
+
+class Projector(ABC):
+    """Base class of every projection method.
+
+    Subclasses set :attr:`name` and :attr:`guarantee` and implement
+    :meth:`_project`. Inputs are validated here: actions must be finite with
+    shape ``(n, 2)`` (or ``(2,)``), ``vd`` finite in ``[v_min, v_max]``,
+    ``soc`` (optional) in ``[soc_min, soc_max]``; violations raise
+    :class:`~cisopt.errors.InvalidOperatingPointError` naming the field.
+
+    Args:
+        region: The learned stability region (DNN2 and tau).
+        limits: Operating limits A_op.
+        tau: Threshold of S_tau (default: the region's calibrated tau).
+    """
+
+    name: ClassVar[str] = "base"
+    guarantee: ClassVar[Guarantee] = Guarantee.STABILITY
+
+    def __init__(
+        self,
+        region: StabilityRegion | None = None,
+        limits: OperatingLimits | None = None,
+        *,
+        tau: float | None = None,
+    ) -> None:
+        if region is None:
+            from cisopt.region.region import load_default_region
+
+            region = load_default_region()
+        self.region = region
+        self.limits = limits or OperatingLimits()
+        t = region.tau if tau is None else float(tau)
+        if not 0.0 < t < 1.0:
+            raise InvalidParameterError(f"tau must be a probability in (0, 1); got {tau!r}")
+        self.tau = t
+        self.logit_tau = math.log(t / (1.0 - t))
+        self._fallback_lattice = _polar_lattice(self.limits.i_max)
+
+    # ----------------------------------------------------------- helpers
+    def logit(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """DNN2 logit minus ``logit tau`` at currents ``i`` (n, 2) and ``vd`` (n,)."""
+        ops = np.column_stack([vd, i])
+        return self.region.logit(ops) - self.logit_tau
+
+    def bounds(self, vd: np.ndarray, soc: np.ndarray | None) -> Bounds:
+        """A_op in currents at each measured vd (and SOC)."""
+        lim = self.limits
+        p_hi = np.full(vd.shape, lim.p_max)
+        p_lo = -p_hi
+        if soc is not None:
+            p_dis = (soc - lim.soc_min) * lim.energy * lim.eta_d / lim.dt
+            p_ch = (lim.soc_max - soc) * lim.energy / (lim.eta_c * lim.dt)
+            p_hi = np.minimum(p_hi, p_dis)
+            p_lo = np.maximum(p_lo, -p_ch)
+        return Bounds(vd, p_lo / vd, p_hi / vd, lim.q_max / vd, lim.i_max)
+
+    def _validate(self, actions: object, vd: object, soc: object) -> tuple:
+        a = np.asarray(actions, dtype=float)
+        if a.ndim == 1:
+            a = a[None, :]
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise InvalidOperatingPointError(
+                f"actions must have shape (n, 2) with columns P (W), Q (var); got {np.shape(actions)}"
+            )
+        n = a.shape[0]
+        bad = ~np.isfinite(a)
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            raise InvalidOperatingPointError(
+                f"{('P', 'Q')[c]} must be a finite number (row {r}); got {a[r, c]!r}"
+            )
+        v = np.broadcast_to(np.asarray(vd, dtype=float), (n,)).copy() if np.ndim(vd) <= 1 else None
+        if v is None or v.shape != (n,):
+            raise InvalidOperatingPointError(f"vd must be a scalar or have shape ({n},)")
+        lim = self.limits
+        badv = ~np.isfinite(v) | (v < lim.v_min) | (v > lim.v_max)
+        if badv.any():
+            r = int(np.argmax(badv))
+            raise InvalidOperatingPointError(
+                f"vd must be a finite float in [{lim.v_min:g}, {lim.v_max:g}] V (row {r}); "
+                f"got {v[r]!r}"
+            )
+        s = None
+        if soc is not None:
+            s = np.broadcast_to(np.asarray(soc, dtype=float), (n,)).copy()
+            bads = ~np.isfinite(s) | (s < lim.soc_min) | (s > lim.soc_max)
+            if bads.any():
+                r = int(np.argmax(bads))
+                raise InvalidOperatingPointError(
+                    f"soc must be a finite float in [{lim.soc_min:g}, {lim.soc_max:g}] "
+                    f"(row {r}); got {s[r]!r}"
+                )
+        return a, v, s
+
+    def clip_box(self, actions: np.ndarray) -> np.ndarray:
+        """Clip (P, Q) to the action box ``|P| <= Pmax``, ``|Q| <= Qmax``."""
+        lim = self.limits
+        return np.column_stack(
+            [np.clip(actions[:, 0], -lim.p_max, lim.p_max),
+             np.clip(actions[:, 1], -lim.q_max, lim.q_max)]
+        )
+
+    # ------------------------------------------------------------ public
+    def project(
+        self, actions: object, vd: object, soc: object | None = None
+    ) -> ProjectionResult:
+        """Project tentative actions ``(n, 2)`` (P in W, Q in var) at measured ``vd``.
+
+        Example:
+            >>> from cisopt.projection import make_projector
+            >>> res = make_projector("bisection").project([(171.5 * 18.0, -171.5 * 8.7)], 171.5)
+            >>> Status(res.status[0]).name, bool(res.distance[0] > 0)
+            ('PROJECTED', True)
+        """
+        a, v, s = self._validate(actions, vd, soc)
+        t0 = time.perf_counter()
+        n = a.shape[0]
+        i_u = a / v[:, None]
+        b = self.bounds(v, s)
+        if self.guarantee is Guarantee.BOX:
+            i = self.clip_box(a) / v[:, None]
+            status = np.where(np.all(i == i_u, axis=1), Status.UNCHANGED, Status.PROJECTED)
+            evals = np.zeros(n, dtype=int)
+            iters = np.zeros(n, dtype=int)
+            reasons = [""] * n
+        else:
+            hook = self._project(i_u, b)
+            i, ok = hook.i.copy(), hook.ok.copy()
+            evals, iters = hook.evals.copy(), hook.iterations.copy()
+            reasons = list(hook.reason) if hook.reason else [""] * n
+            ok &= np.all(np.isfinite(i), axis=1)
+            # The hard guarantee: check every output, then the fallback chain.
+            good = ok & self._admissible(i, b, evals)
+            status = np.where(np.all(np.abs(i - i_u) <= 1e-12, axis=1),
+                              Status.UNCHANGED, Status.PROJECTED)
+            for k in np.flatnonzero(~good):
+                if not reasons[k]:
+                    reasons[k] = "output failed the final admissibility check"
+                ik, st, ek = self._fallback(i_u[k], b[k])
+                i[k], status[k] = ik, st
+                evals[k] += ek
+                if st is Status.INFEASIBLE:
+                    reasons[k] += "; no admissible fallback found, zero power executed"
+        wall = time.perf_counter() - t0
+        return ProjectionResult(
+            action=i * v[:, None],
+            op=np.column_stack([v, i]),
+            raw_op=np.column_stack([v, i_u]),
+            status=np.asarray(status, dtype=np.int8),
+            distance=np.hypot(*(i - i_u).T),
+            evals=evals,
+            iterations=iters,
+            wall_time=wall,
+            reason=tuple(reasons),
+            method=self.name,
+        )
+
+    def project_currents(self, ops: object, soc: object | None = None) -> ProjectionResult:
+        """Project tentative operating points ``(n, 3)`` = (vd, id, iq)."""
+        o = np.asarray(ops, dtype=float)
+        if o.ndim == 1:
+            o = o[None, :]
+        if o.ndim != 2 or o.shape[1] != 3:
+            raise InvalidOperatingPointError(
+                f"operating points must have shape (n, 3): vd, id, iq; got {np.shape(ops)}"
+            )
+        return self.project(o[:, 1:3] * o[:, 0:1], o[:, 0], soc)
+
+    # ----------------------------------------------------- guarantee
+    def _admissible(self, i: np.ndarray, b: Bounds, evals: np.ndarray) -> np.ndarray:
+        inside = b.contains(i)
+        if self.guarantee is Guarantee.LIMITS:
+            return inside
+        ok = inside.copy()
+        if inside.any():
+            sel = np.flatnonzero(inside)
+            ok[sel] = self._stable(b.vd[sel], i[sel])
+            evals[sel] += 1
+        return ok
+
+    def _stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Stability check of the guarantee: DNN2 >= tau (the oracle: eigenvalues)."""
+        return self.logit(vd, i) >= 0.0
+
+    #: Name of the projector tried first when this one fails (None: none).
+    secondary: ClassVar[str | None] = "bisection"
+
+    def _fallback(self, i_u: np.ndarray, b: Bounds) -> tuple[np.ndarray, Status, int]:
+        """The fallback chain for one point whose output failed.
+
+        1. The ``secondary`` projector (the paper's bisection) on the same
+           point, its output checked like any other;
+        2. the designated safe fallback: the lattice (the origin, then rings
+           out to ``i_max``) filtered by A_op and the stability check in one
+           batched call, the admissible point nearest the tentative one;
+        3. zero power with status ``INFEASIBLE`` if nothing is admissible.
+        """
+        n_ev = 0
+        if self.secondary is not None and self.secondary != self.name:
+            sec = self._secondary_projector()
+            h = sec._project(i_u[None], b)
+            n_ev += int(h.evals[0])
+            ev = np.zeros(1, dtype=int)
+            if h.ok[0] and np.all(np.isfinite(h.i[0])) and self._admissible(h.i, b, ev)[0]:
+                return h.i[0], Status.FALLBACK, n_ev + int(ev[0])
+        lat = self._fallback_lattice
+        inside = b.contains(lat)
+        cand = lat[inside]
+        if self.guarantee is Guarantee.LIMITS:
+            ok = np.ones(len(cand), dtype=bool)
+        else:
+            ok = self._stable(np.full(len(cand), b.vd[0]), cand) if len(cand) else np.zeros(0, bool)
+            n_ev += len(cand)
+        if not ok.any():
+            return np.zeros(2), Status.INFEASIBLE, n_ev
+        good = cand[ok]
+        k = int(np.argmin(np.hypot(*(good - i_u).T)))
+        return good[k], Status.FALLBACK, n_ev
+
+    def _secondary_projector(self) -> Projector:
+        if getattr(self, "_secondary", None) is None:
+            from cisopt.projection.registry import make_projector
+
+            self._secondary = make_projector(
+                self.secondary, region=self.region, limits=self.limits, tau=self.tau
+            )
+        return self._secondary
+
+    # -------------------------------------------------------------- hook
+    @abstractmethod
+    def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        """Map tentative currents ``(n, 2)`` into the admissible set at ``b.vd``."""
+
+
+def _polar_lattice(i_max: float, rings: int = 20, per_ring: int = 48) -> np.ndarray:
+    pts = [np.zeros((1, 2))]
+    for r in np.linspace(i_max / rings, i_max, rings):
+        ang = np.linspace(0, 2 * np.pi, per_ring, endpoint=False)
+        pts.append(r * np.column_stack([np.cos(ang), np.sin(ang)]))
+    return np.concatenate(pts)
