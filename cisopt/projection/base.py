@@ -433,6 +433,32 @@ class Projector(ABC):
         k = int(np.argmin(np.hypot(*(good - i_u).T)))
         return good[k], Status.FALLBACK, n_ev
 
+    def bisect_to_feasible(
+        self, vd: np.ndarray, x: np.ndarray, anchor: np.ndarray | None, bk: Bounds,
+        steps: int = 40,
+    ) -> tuple[np.ndarray, int, bool]:
+        """Nearest DNN2-feasible point to ``x`` on the segment towards ``anchor``.
+
+        ``anchor`` must be feasible; ``None`` means the origin, used only if it
+        is admissible. Returns ``(point, evaluations, found)``.
+        """
+        evals = 0
+        if anchor is None:
+            origin = np.zeros((1, 2))
+            evals += 1
+            if not (bk.contains(origin)[0] and self.logit(vd, origin)[0] >= 0):
+                return x, evals, False
+            anchor = origin[0]
+        lo_t, hi_t = 0.0, 1.0  # fraction of the way to the anchor; 1 is feasible
+        for _ in range(steps):
+            mid = 0.5 * (lo_t + hi_t)
+            evals += 1
+            if self.logit(vd, (x + mid * (anchor - x))[None])[0] >= 0:
+                hi_t = mid
+            else:
+                lo_t = mid
+        return x + hi_t * (anchor - x), evals, True
+
     def _secondary_projector(self) -> Projector:
         if getattr(self, "_secondary", None) is None:
             from cisopt.projection.registry import make_projector

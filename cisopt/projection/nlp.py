@@ -10,8 +10,9 @@ DNN2 enters as a CasADi expression of its weights
 (:meth:`~cisopt.region.region.StabilityRegion.to_casadi`); exact derivatives
 come from CasADi's AD. The solver is built once, with ``vd`` and the
 tentative current as parameters; the box (which depends on vd and SOC) is
-passed as variable bounds at each call. Each solve is warm-started at the
-previous solution if it is closer than the A_op-clipped tentative point.
+passed as variable bounds at each call. Each solve is warm-started where
+the segment from the A_op-clipped tentative point to the origin crosses the
+DNN2 boundary (a feasible point close to the answer).
 A non-converged solve is reported (``ok = False``) and handled by the base
 class's fallback chain.
 """
@@ -43,7 +44,7 @@ class NLPProjector(Projector):
 
     name = "nlp"
 
-    def __init__(self, *args, delta: float = 1e-6, max_iter: int = 100, tol: float = 1e-9,
+    def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-9,
                  **kwargs) -> None:
         super().__init__(*args, **kwargs)
         import casadi as ca
@@ -65,7 +66,6 @@ class NLPProjector(Projector):
                                  opts)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, self.limits.i_max**2])
-        self._last: np.ndarray | None = None
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
@@ -82,10 +82,12 @@ class NLPProjector(Projector):
             nrm = np.hypot(*x0)
             if nrm > b.i_max:
                 x0 *= b.i_max / nrm
-            if self._last is not None and np.hypot(*(self._last - i_u[k])) < np.hypot(
-                *(x0 - i_u[k])
-            ):
-                x0 = np.clip(self._last, lbx, ubx)
+            if self.logit(b.vd[k : k + 1], x0[None])[0] < 0:
+                # start where the segment to the origin crosses the boundary
+                x_seed, e, good = self.bisect_to_feasible(b.vd[k : k + 1], x0, None, b[k])
+                evals[k] += e
+                if good:
+                    x0 = x_seed
             sol = self._solver(x0=x0, p=[b.vd[k], *i_u[k]], lbx=lbx, ubx=ubx,
                                lbg=self._lbg, ubg=self._ubg)
             st = self._solver.stats()
@@ -96,5 +98,4 @@ class NLPProjector(Projector):
                 ok[k] = False
                 reason[k] = f"IPOPT: {st.get('return_status', 'failed')}"
             out[k] = x
-            self._last = x
         return HookResult(out, ok, evals, iters, reason)

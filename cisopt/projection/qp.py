@@ -43,6 +43,9 @@ class QPProjector(Projector):
         delta: Initial margin (logit units) demanded of the linearized row.
         tol: Step tolerance (A).
         trust_radius: Initial trust-region half-width (A).
+        seed_on_segment: Start the SQP where the segment from the tentative
+            point to the origin crosses the DNN2 boundary (else at the
+            A_op-clipped tentative point).
 
     Example:
         >>> r = QPProjector().project_currents([(171.5, 18.0, -8.7)])
@@ -53,12 +56,14 @@ class QPProjector(Projector):
     name = "qp"
 
     def __init__(self, *args, max_sqp: int = 30, polygon: int = 64, delta: float = 1e-4,
-                 tol: float = 1e-6, trust_radius: float = 2.0, **kwargs) -> None:
+                 tol: float = 1e-6, trust_radius: float = 2.0, seed_on_segment: bool = True,
+                 **kwargs) -> None:
         super().__init__(*args, **kwargs)
         import osqp
 
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)
         self.trust_radius = float(trust_radius)
+        self.seed_on_segment = bool(seed_on_segment)
         ang = (np.arange(polygon) + 0.5) * 2 * np.pi / polygon
         normals = np.column_stack([np.cos(ang), np.sin(ang)])
         self._poly_rhs = self.limits.i_max * np.cos(np.pi / polygon)
@@ -88,7 +93,7 @@ class QPProjector(Projector):
         upper = np.concatenate([[np.inf], hi_t, np.full(self._m - 3, self._poly_rhs)])
         self._solver.update(q=-2.0 * i_u, Ax=Ax, l=lower, u=upper)
         self._solver.warm_start(x=x_k)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         if res.info.status_val != self._status_solved:
             # the linearized row cannot be met inside the trust region: take the
             # steepest-ascent step of length `radius` instead
@@ -118,6 +123,15 @@ class QPProjector(Projector):
             nrm = np.hypot(*x)
             if nrm > self._poly_rhs:
                 x *= self._poly_rhs / nrm
+            # Seed: where the segment from the clipped point to the (admissible)
+            # origin crosses the DNN2 boundary - a point where the linearization
+            # is accurate. Without it the saturated logit far from the boundary
+            # sends the SQP to distant boundary pieces.
+            if self.seed_on_segment and self.logit(vd, x[None])[0] < 0:
+                x_seed, e, good = self.bisect_to_feasible(vd, x, None, b[k])
+                evals[k] += e
+                if good:
+                    x = x_seed
             best_feasible = None
             delta = self.delta
             radius = self.trust_radius
@@ -152,7 +166,7 @@ class QPProjector(Projector):
             g_fin = float(self.logit(vd, x[None])[0])
             evals[k] += 1
             if g_fin < 0 or not solved_any:
-                x, e, good = self._backtrack(vd, x, best_feasible, b[k])
+                x, e, good = self.bisect_to_feasible(vd, x, best_feasible, b[k])
                 evals[k] += e
                 if not good:
                     ok[k] = False
@@ -160,25 +174,3 @@ class QPProjector(Projector):
                         "qp: no DNN2-feasible point after SQP and backtracking"
             out[k] = x
         return HookResult(out, ok, evals, iters, reason)
-
-    def _backtrack(self, vd, x, best_feasible, bk: Bounds):
-        """Bisect from ``x`` towards a feasible point until DNN2-feasible."""
-        anchor = best_feasible
-        evals = 0
-        if anchor is None:
-            origin = np.zeros((1, 2))
-            evals += 1
-            if bk.contains(origin)[0] and self.logit(vd, origin)[0] >= 0:
-                anchor = origin[0]
-            else:
-                return x, evals, False
-        lo_t, hi_t = 0.0, 1.0  # fraction towards the anchor; 1 is feasible
-        for _ in range(40):
-            mid = 0.5 * (lo_t + hi_t)
-            pt = x + mid * (anchor - x)
-            evals += 1
-            if self.logit(vd, pt[None])[0] >= 0:
-                hi_t = mid
-            else:
-                lo_t = mid
-        return x + hi_t * (anchor - x), evals, True
