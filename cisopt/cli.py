@@ -294,6 +294,25 @@ def _print_region_metrics(region) -> None:
         print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in t.items()))
 
 
+def _slice_projections(region, vds, methods):
+    """Three tentative unstable points per slice and each method's projection."""
+    from cisopt.model.stability import eigen_stability
+    from cisopt.projection import make_projector
+
+    raw = []
+    for vd in vds:
+        # points deep in the unstable corner (high id, negative iq), inside the box
+        cand = np.array([(vd, 18.0, -8.7), (vd, 16.0, -16.0), (vd, 19.0, 4.0), (vd, 8.0, -18.0)])
+        bad = cand[~eigen_stability(cand, region.params).stable]
+        raw.append(bad[:3])
+    raw = np.concatenate(raw)
+    out = {}
+    for m in methods:
+        p = make_projector(m, region=region)
+        out[m] = (raw, p.project_currents(raw).op)
+    return out
+
+
 def _cmd_region(args: argparse.Namespace) -> int:
     params = _params(args)
     region = _load_region(args, params)
@@ -306,7 +325,13 @@ def _cmd_region(args: argparse.Namespace) -> int:
             from cisopt.model.scan import load_scan
 
             scan_ops = load_scan(args.scan).ops
-        path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops)
+        projections = None
+        if args.projections is not None:
+            projections = _slice_projections(region, args.vd,
+                                             args.projections or ["bisection", "nlp", "qp",
+                                                                  "oracle"])
+        path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
+                           projections=projections)
         print(f"wrote {path}", file=sys.stderr)
     if args.roc:
         from cisopt.region.pipeline import RegionTrainConfig, evaluation_set
@@ -316,6 +341,76 @@ def _cmd_region(args: argparse.Namespace) -> int:
         ops, truth = evaluation_set(cfg, region.params)
         path = plot_roc_pr(truth.stable, region.probability(ops), args.roc)
         print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _cmd_project(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest, write_sidecar
+    from cisopt.projection import Status, make_projector
+
+    params = _params(args)
+    region = _load_region(args, params)
+    proj = make_projector(args.method, region=region, tau=args.tau)
+    single = [args.vd, args.id, args.iq]
+    if args.input is None:
+        if any(v is None for v in single):
+            raise InputFileError("give either --input CSV or all of --vd, --id and --iq")
+        ops = np.array([single], dtype=float)
+        rows_in = None
+    else:
+        if any(v is not None for v in single):
+            raise InputFileError("--input cannot be combined with --vd/--id/--iq")
+        rows_in, _, ops = read_operating_points(args.input)
+    out_rows = []
+    for k in range(ops.shape[0]):
+        t0 = time.perf_counter()
+        r = proj.project_currents(ops[k : k + 1])
+        dt = time.perf_counter() - t0
+        out_rows.append({
+            "vd": _fmt(ops[k, 0]), "id_raw": _fmt(ops[k, 1]), "iq_raw": _fmt(ops[k, 2]),
+            "id": _fmt(r.op[0, 1]), "iq": _fmt(r.op[0, 2]),
+            "status": Status(r.status[0]).name.lower(), "distance": _fmt(r.distance[0]),
+            "evals": str(int(r.evals[0])), "time_us": f"{dt * 1e6:.1f}",
+            "reason": r.reason[0],
+        })
+    fields = ["vd", "id_raw", "iq_raw", "id", "iq", "status", "distance", "evals", "time_us",
+              "reason"]
+    if rows_in is None:
+        row = out_rows[0]
+        print(f"{args.method}: ({row['id_raw']}, {row['iq_raw']}) A -> ({row['id']}, {row['iq']}) "
+              f"A at vd={row['vd']} V: {row['status']}, moved {row['distance']} A, "
+              f"{row['evals']} evaluations, {row['time_us']} us"
+              + (f" ({row['reason']})" if row["reason"] else ""))
+        return 0
+    out = Path(args.output) if args.output else None
+    _write_csv(out, fields, out_rows)
+    if out is not None:
+        write_sidecar(out, build_manifest(kind="projection", config={
+            "method": args.method, "tau": proj.tau, "input": str(args.input),
+            "model": str(args.model) if args.model else None, "params": params.to_dict()}))
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest, write_sidecar
+    from cisopt.projection.bench import bench_projection, format_table, rows_to_dicts
+
+    params = _params(args)
+    region = _load_region(args, params)
+    t0 = time.perf_counter()
+    rows = bench_projection(n=args.n, seed=args.seed, methods=tuple(args.methods),
+                            oracle_n=args.oracle_n, region=region,
+                            progress=_Progress("methods"))
+    print(format_table(rows))
+    print(f"\n{args.n} tentative actions over the action box, vd in [100, 200] V, seed "
+          f"{args.seed}; the oracle on the first {min(args.n, args.oracle_n)}; "
+          f"{time.perf_counter() - t0:.1f} s")
+    if args.output:
+        out = Path(args.output)
+        out.write_text(json.dumps(rows_to_dicts(rows), indent=2) + "\n")
+        write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
+            "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
+            "params": params.to_dict()}))
     return 0
 
 
@@ -404,8 +499,52 @@ def build_parser() -> argparse.ArgumentParser:
                    help="slice voltages (V; default: the paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")
+    p.add_argument("--projections", nargs="*", metavar="METHOD",
+                   help="with --plot: also draw tentative unstable points and each METHOD's "
+                   "projected point (default methods: bisection nlp qp oracle)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_region)
+
+    from cisopt.projection import PROJECTORS
+
+    p = sub.add_parser(
+        "project",
+        help="project tentative operating points into the admissible set",
+        description="Project tentative points (vd, id, iq) into S_tau ∩ A_op at the measured vd "
+        "with one method. Output columns vd,id_raw,iq_raw,id,iq,status,distance,evals,time_us "
+        "(+ reason of any fallback).",
+    )
+    p.add_argument("--method", required=True, choices=PROJECTORS)
+    p.add_argument("--vd", type=float, help="measured PCC d-axis voltage (V)")
+    p.add_argument("--id", type=float, help="tentative d-axis current (A)")
+    p.add_argument("--iq", type=float, help="tentative q-axis current (A)")
+    p.add_argument("--input", help="CSV with columns vd,id,iq")
+    p.add_argument("--output", help="output CSV (default: stdout)")
+    p.add_argument("--tau", type=float, help="threshold of S_tau (default: the model's)")
+    p.add_argument("--model", help="region model file (default: the shipped one)")
+    _add_param_option(p)
+    p.set_defaults(func=_cmd_project)
+
+    p = sub.add_parser("bench", help="benchmarks (bench projection)",
+                       description="Benchmarks that print their figures.")
+    bsub = p.add_subparsers(dest="bench", metavar="WHAT")
+    bsub.required = True
+    b = bsub.add_parser(
+        "projection",
+        help="every projector side by side on random tentative actions",
+        description="Safety, optimality and speed of every projector in one run: share in "
+        "S_tau ∩ A_op, share truly stable, distance ratio to the exact projection, latency, "
+        "DNN2 evaluations, fallbacks.",
+    )
+    b.add_argument("--n", type=int, default=10_000, help="tentative actions (default 10000)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=PROJECTORS)
+    b.add_argument("--oracle-n", type=int, default=200,
+                   help="actions for the slow oracle (default 200)")
+    b.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")
+    b.add_argument("--model", help="region model file (default: the shipped one)")
+    _add_param_option(b)
+    b.set_defaults(func=_cmd_bench)
     return parser
 
 

@@ -121,7 +121,9 @@ def check_projector(
     res = projector.project(actions, vd)
     feas = admissible(res)
     bad = ~feas & (res.status != Status.INFEASIBLE)
-    assert not bad.any(), f"check 2 (feasible output) failed at action {actions[bad][0]}, vd {vd[bad][0]}"
+    assert not bad.any(), (
+        f"check 2 (feasible output) failed at action {actions[bad][0]}, vd {vd[bad][0]}"
+    )
     # 1. admissible inputs unchanged: feed the (admissible) outputs back
     res2 = projector.project(res.action, vd)
     ok_out = feas

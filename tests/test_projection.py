@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from cisopt.errors import InvalidOperatingPointError, InvalidParameterError
 from cisopt.model.stability import eigen_stability
-from cisopt.projection import PROJECTORS, OperatingLimits, Status, make_projector
+from cisopt.projection import PROJECTORS, Status, make_projector
 from cisopt.projection.base import Bounds, HookResult, Projector
 from cisopt.testing import check_projector
 

@@ -256,7 +256,7 @@ class Projector(ABC):
     def logit(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """DNN2 logit minus ``logit tau`` at currents ``i`` (n, 2) and ``vd`` (n,)."""
         ops = np.column_stack([vd, i])
-        return self.region.logit(ops) - self.logit_tau
+        return self.region.logit_trusted(ops) - self.logit_tau
 
     def bounds(self, vd: np.ndarray, soc: np.ndarray | None) -> Bounds:
         """A_op in currents at each measured vd (and SOC)."""
@@ -276,7 +276,8 @@ class Projector(ABC):
             a = a[None, :]
         if a.ndim != 2 or a.shape[1] != 2:
             raise InvalidOperatingPointError(
-                f"actions must have shape (n, 2) with columns P (W), Q (var); got {np.shape(actions)}"
+                "actions must have shape (n, 2) with columns P (W), Q (var); "
+                f"got {np.shape(actions)}"
             )
         n = a.shape[0]
         bad = ~np.isfinite(a)
@@ -435,7 +436,7 @@ class Projector(ABC):
 
     def bisect_to_feasible(
         self, vd: np.ndarray, x: np.ndarray, anchor: np.ndarray | None, bk: Bounds,
-        steps: int = 40,
+        steps: int = 24,
     ) -> tuple[np.ndarray, int, bool]:
         """Nearest DNN2-feasible point to ``x`` on the segment towards ``anchor``.
 

@@ -61,9 +61,9 @@ class BisectionProjector(Projector):
         *args,
         n_directions: int = 16,
         max_iter: int = 30,
-        eps_r: float = 1e-3,
+        eps_r: float = 5e-3,
         anchors: np.ndarray | None = None,
-        max_anchors: int = 32,
+        max_anchors: int = 16,
         update_anchors: bool = True,
         seed: int = 0,
         **kwargs,
@@ -93,13 +93,18 @@ class BisectionProjector(Projector):
     def _admissible_batch(self, vd: np.ndarray, pts: np.ndarray, b: Bounds) -> np.ndarray:
         """Admissibility of candidates ``pts`` (m, c, 2) of m points in one DNN2 call."""
         m, c, _ = pts.shape
-        flat = pts.reshape(-1, 2)
-        rep = np.repeat(np.arange(m), c)
-        inside = b[rep].contains(flat)
-        margin = np.full(flat.shape[0], -np.inf)
+        tol = 1e-7
+        inside = (
+            (pts[..., 0] >= (b.id_lo - tol)[:, None])
+            & (pts[..., 0] <= (b.id_hi + tol)[:, None])
+            & (np.abs(pts[..., 1]) <= (b.iq_max + tol)[:, None])
+            & (pts[..., 0] ** 2 + pts[..., 1] ** 2 <= (b.i_max + tol) ** 2)
+        )
+        margin = np.full((m, c), -np.inf)
         if inside.any():
-            margin[inside] = self.logit(vd[rep][inside], flat[inside])
-        return margin.reshape(m, c)
+            vds = np.broadcast_to(vd[:, None], (m, c))
+            margin[inside] = self.logit(vds[inside], pts[inside])
+        return margin
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
@@ -108,20 +113,21 @@ class BisectionProjector(Projector):
         iters = np.zeros(n, dtype=int)
         ok = np.ones(n, dtype=bool)
         reason = [""] * n
-        raw_margin = self._admissible_batch(b.vd, i_u[:, None, :], b)[:, 0]
-        evals += 1
-        todo = np.flatnonzero(raw_margin < 0.0)
+        anchors = self.anchors
+        # the tentative point and every anchor at each point's vd: one DNN2 call
+        pts = np.concatenate([i_u[:, None, :], np.broadcast_to(anchors, (n, *anchors.shape))],
+                             axis=1)
+        marg_all = self._admissible_batch(b.vd, pts, b)
+        evals += pts.shape[1]
+        todo = np.flatnonzero(marg_all[:, 0] < 0.0)
         if todo.size == 0:
             return HookResult(out, ok, evals, iters, reason)
         bt = b[todo]
         u = i_u[todo]
         vd = b.vd[todo]
         m = todo.size
-        anchors = self.anchors
-        # 1. reference: nearest admissible anchor at this vd (one call)
-        am = self._admissible_batch(vd, np.broadcast_to(anchors, (m, *anchors.shape)), bt)
-        evals[todo] += anchors.shape[0]
-        adm = am >= 0.0
+        # 1. reference: nearest admissible anchor at this vd
+        adm = marg_all[todo, 1:] >= 0.0
         dist = np.linalg.norm(anchors[None] - u[:, None], axis=2)
         dist = np.where(adm, dist, np.inf)
         has_ref = np.isfinite(dist).any(axis=1)
@@ -130,6 +136,11 @@ class BisectionProjector(Projector):
         r_lo = np.zeros(m)
         r_hi = np.where(has_ref, dist[np.arange(m), kref], 0.0)
         to_anchor = anchors[None] - u[:, None]  # (m, k, 2)
+        nrm = np.linalg.norm(to_anchor, axis=2, keepdims=True)
+        anc_dirs = np.where(nrm > 0, to_anchor / np.where(nrm > 0, nrm, 1.0), 0.0)
+        n_anc = anc_dirs.shape[1]
+        dirs = np.empty((m, n_anc + self.n_directions, 2))
+        dirs[:, :n_anc] = anc_dirs
         active = has_ref.copy()
         for _g in range(self.max_iter):
             active &= (r_hi - r_lo) >= self.eps_r
@@ -137,14 +148,11 @@ class BisectionProjector(Projector):
                 break
             r = 0.5 * (r_lo + r_hi)
             ang = self.rng.uniform(0.0, 2 * np.pi, self.n_directions)
-            rand_dirs = np.column_stack([np.cos(ang), np.sin(ang)])
-            nrm = np.linalg.norm(to_anchor, axis=2, keepdims=True)
-            anc_dirs = np.where(nrm > 0, to_anchor / np.where(nrm > 0, nrm, 1.0), 0.0)
-            dirs = np.concatenate([anc_dirs, np.broadcast_to(rand_dirs, (m, *rand_dirs.shape))],
-                                  axis=1)
+            dirs[:, n_anc:, 0] = np.cos(ang)
+            dirs[:, n_anc:, 1] = np.sin(ang)
             a_idx = np.flatnonzero(active)
             cand = u[a_idx, None, :] + r[a_idx, None, None] * dirs[a_idx]
-            marg = self._admissible_batch(vd[a_idx], cand, bt[a_idx])
+            marg = self._admissible_batch(vd[a_idx], cand, bt[a_idx] if m > 1 else bt)
             evals[todo[a_idx]] += cand.shape[1]
             iters[todo[a_idx]] += 1
             found = (marg >= 0.0).any(axis=1)

@@ -44,7 +44,7 @@ class NLPProjector(Projector):
 
     name = "nlp"
 
-    def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-9,
+    def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
                  **kwargs) -> None:
         super().__init__(*args, **kwargs)
         import casadi as ca
@@ -61,6 +61,7 @@ class NLPProjector(Projector):
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
             "ipopt.acceptable_iter": 0,
+            "ipopt.mu_strategy": "adaptive",
         }
         self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
                                  opts)
@@ -92,7 +93,8 @@ class NLPProjector(Projector):
                                lbg=self._lbg, ubg=self._ubg)
             st = self._solver.stats()
             iters[k] = int(st.get("iter_count", 0))
-            evals[k] += int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
+            evals[k] += int(st.get("n_call_nlp_g", 0) or 0)
+            evals[k] += int(st.get("n_call_nlp_jac_g", 0) or 0)
             x = np.asarray(sol["x"], dtype=float).ravel()
             if not st.get("success", False) or not np.all(np.isfinite(x)):
                 ok[k] = False

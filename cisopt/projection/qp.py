@@ -8,19 +8,21 @@ At iterate ``i_k`` the DNN2 logit is linearized,
     \min_i \|i - i_u\|^2 \ \text{s.t.}\ g(i_k) + \nabla g(i_k)^T (i - i_k) \ge \delta,\
     \text{box},\ n_j^T i \le i_{max}\cos(\pi/N)\ (j = 1..N)
 
-is solved by OSQP inside a trust region ``|i - i_k|_inf <= Delta`` (the
+(with the current limit linearized too, see below) is solved by OSQP inside a
+trust region ``|i - i_k|_inf <= Delta`` (the
 logit saturates far from the boundary, where its linearization predicts the
 boundary much too far away; ``Delta`` doubles after a step that increased
-the logit and halves otherwise); the current-limit circle is replaced by the inscribed
-regular N-gon (conservative: every QP point satisfies the exact limit; it
-gives up at most ``i_max (1 - cos(pi/N))``, 0.024 A for N = 64 and 20 A).
+the logit and halves otherwise). The current-limit circle enters as its
+tangent at the radial projection of the iterate, ``n_k^T i <= i_max`` with
+``n_k = i_k / |i_k|`` - exact at convergence; a point outside the circle is
+pulled back radially before it is used.
 The new point is re-checked with DNN2 and the loop repeats until the step is
 below ``tol`` with a DNN2-feasible point. If the last iterate is infeasible
 the demanded margin ``delta`` is raised and, failing that, the point is
 backtracked by bisection towards the best feasible point seen (or the
 admissible origin). OSQP is set up once (fixed sparsity: one linearized row,
-two box rows, N polygon rows); each QP only updates ``q``, the first row of
-``A`` and the bounds, and warm-starts.
+two box rows, one current-limit row); each QP only updates ``q``, the first
+and last rows of ``A`` and the bounds, and warm-starts.
 """
 
 from __future__ import annotations
@@ -39,7 +41,6 @@ class QPProjector(Projector):
     Args:
         region, limits, tau: See :class:`~cisopt.projection.base.Projector`.
         max_sqp: SQP iterations.
-        polygon: Sides N of the inscribed current-limit polygon.
         delta: Initial margin (logit units) demanded of the linearized row.
         tol: Step tolerance (A).
         trust_radius: Initial trust-region half-width (A).
@@ -55,7 +56,7 @@ class QPProjector(Projector):
 
     name = "qp"
 
-    def __init__(self, *args, max_sqp: int = 30, polygon: int = 64, delta: float = 1e-4,
+    def __init__(self, *args, max_sqp: int = 30, delta: float = 1e-4,
                  tol: float = 1e-6, trust_radius: float = 2.0, seed_on_segment: bool = True,
                  **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -64,10 +65,8 @@ class QPProjector(Projector):
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)
         self.trust_radius = float(trust_radius)
         self.seed_on_segment = bool(seed_on_segment)
-        ang = (np.arange(polygon) + 0.5) * 2 * np.pi / polygon
-        normals = np.column_stack([np.cos(ang), np.sin(ang)])
-        self._poly_rhs = self.limits.i_max * np.cos(np.pi / polygon)
-        A = np.vstack([[1.0, 1.0], np.eye(2), normals])
+        self._poly_rhs = self.limits.i_max
+        A = np.vstack([[1.0, 1.0], np.eye(2), [1.0, 1.0]])
         self._A = sp.csc_matrix(A)
         self._m = A.shape[0]
         self._solver = osqp.OSQP()
@@ -77,16 +76,30 @@ class QPProjector(Projector):
             verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=False, max_iter=4000,
             warm_starting=True,
         )
-        self._status_solved = osqp.SolverStatus.OSQP_SOLVED.value
-        # CSC data order of the first row's two entries (column-major)
-        self._row0 = [int(np.flatnonzero((self._A.indices == 0) &
-                                         (np.arange(self._A.nnz) >= self._A.indptr[c])
-                                         & (np.arange(self._A.nnz) < self._A.indptr[c + 1]))[0])
-                      for c in range(2)]
+        S = osqp.SolverStatus
+        self._status_solved = {S.OSQP_SOLVED.value, S.OSQP_SOLVED_INACCURATE.value}
+        self._status_infeasible = {S.OSQP_PRIMAL_INFEASIBLE.value,
+                                   S.OSQP_PRIMAL_INFEASIBLE_INACCURATE.value}
+        # CSC data positions of the linearized rows 0 (DNN2) and 3 (current limit)
+        self._pos = {
+            row: [int(self._A.indptr[c] + np.flatnonzero(
+                self._A.indices[self._A.indptr[c]:self._A.indptr[c + 1]] == row)[0])
+                  for c in range(2)]
+            for row in (0, 3)
+        }
+
+    def _into_limits(self, x, lo, hi):
+        x = np.clip(x, lo, hi)
+        nrm = np.hypot(*x)
+        return x * (self._poly_rhs / nrm) if nrm > self._poly_rhs else x
 
     def _qp(self, i_u, x_k, g_k, grad, lo, hi, delta, radius):
         Ax = self._A.data.copy()
-        Ax[self._row0[0]], Ax[self._row0[1]] = grad
+        (a0, a1), (c0, c1) = self._pos[0], self._pos[3]
+        Ax[a0], Ax[a1] = grad
+        nrm = np.hypot(*x_k)
+        normal = x_k / nrm if nrm > 0 else np.array([1.0, 0.0])
+        Ax[c0], Ax[c1] = normal
         lo_t = np.maximum(lo, x_k - radius)
         hi_t = np.minimum(hi, x_k + radius)
         lower = np.concatenate([[delta - g_k + grad @ x_k], lo_t, np.full(self._m - 3, -np.inf)])
@@ -94,18 +107,16 @@ class QPProjector(Projector):
         self._solver.update(q=-2.0 * i_u, Ax=Ax, l=lower, u=upper)
         self._solver.warm_start(x=x_k)
         res = self._solver.solve(raise_error=False)
-        if res.info.status_val != self._status_solved:
+        if res.info.status_val in self._status_solved:
+            return self._into_limits(res.x, lo, hi), True, res.info.iter
+        if res.info.status_val in self._status_infeasible:
             # the linearized row cannot be met inside the trust region: take the
             # steepest-ascent step of length `radius` instead
             gn = np.hypot(*grad)
             if gn == 0 or not np.isfinite(gn):
                 return res.x, False, res.info.iter
-            x = np.clip(x_k + radius * grad / gn, lo, hi)
-            nrm = np.hypot(*x)
-            if nrm > self._poly_rhs:
-                x *= self._poly_rhs / nrm
-            return x, True, res.info.iter
-        return res.x, True, res.info.iter
+            return self._into_limits(x_k + radius * grad / gn, lo, hi), True, res.info.iter
+        return res.x, False, res.info.iter
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]

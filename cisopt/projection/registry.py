@@ -1,4 +1,7 @@
-"""Projectors by name: ``make_projector("bisection" | "nlp" | "qp" | "limits" | "oracle" | "none")``."""
+"""Projectors by name.
+
+``make_projector("bisection" | "nlp" | "qp" | "limits" | "oracle" | "none")``.
+"""
 
 from __future__ import annotations
 

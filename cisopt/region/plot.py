@@ -36,13 +36,17 @@ def plot_slices(
     *,
     scan_ops: np.ndarray | None = None,
     points: dict[str, np.ndarray] | None = None,
+    projections: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
     resolution: int = 161,
     i_range: tuple[float, float] = (-20.0, 20.0),
 ) -> Path:
     """Draw (id, iq) slices: learned boundary (DNN2 = tau), true boundary, points.
 
     ``scan_ops`` (scanned operating points within 1 V of a slice) are drawn as
-    dots; ``points`` maps a legend label to ``(n, 3)`` points to mark.
+    dots; ``points`` maps a legend label to ``(n, 3)`` points to mark;
+    ``projections`` maps a method name to ``(raw, projected)`` point arrays,
+    drawn as a cross, the method's marker and a connecting line (the paper's
+    Figs. 5-6).
     """
     plt = _plt()
     g = np.linspace(*i_range, resolution)
@@ -67,6 +71,15 @@ def plot_slices(
             pts = np.asarray(pts)
             sel = np.abs(pts[:, 0] - vd) <= 1e-6
             ax.plot(pts[sel, 1], pts[sel, 2], "oxs^v"[k % 5], ms=6, label=label)
+        for k, (label, (raw, proj)) in enumerate((projections or {}).items()):
+            sel = np.abs(raw[:, 0] - vd) <= 1e-6
+            if k == 0:
+                ax.plot(raw[sel, 1], raw[sel, 2], "kx", ms=8,
+                        label="tentative (unstable)" if vd == vds[0] else None)
+            for r, q in zip(raw[sel], proj[sel], strict=True):
+                ax.plot([r[1], q[1]], [r[2], q[2]], "-", lw=0.8, color=f"C{k + 2}")
+            ax.plot(proj[sel, 1], proj[sel, 2], "os^Dv"[k % 5], ms=5, mfc="none",
+                    color=f"C{k + 2}", label=label if vd == vds[0] else None)
         ax.set_title(f"vd = {vd:g} V")
         ax.set_xlabel("id (A)")
         ax.set_ylabel("iq (A)")

@@ -87,8 +87,11 @@ class StabilityRegion:
             raise CisoptError(f"tau must be a probability in (0, 1); got {self.tau!r}")
 
     # ------------------------------------------------------------ numpy
-    def _forward(self, ops: object) -> tuple[np.ndarray, list[np.ndarray]]:
-        x = (as_operating_points(ops) - self.in_mean) / self.in_std
+    def _forward(
+        self, ops: object, *, validate: bool = True
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        o = as_operating_points(ops) if validate else ops
+        x = (o - self.in_mean) / self.in_std
         act, _ = _ACT[self.activation]
         hs = []
         h = x
@@ -101,6 +104,10 @@ class StabilityRegion:
     def logit(self, ops: object) -> np.ndarray:
         """DNN2 logit ``log(p / (1 - p))`` for ``(n, 3)`` points, shape ``(n,)``."""
         return self._forward(ops)[0]
+
+    def logit_trusted(self, ops: np.ndarray) -> np.ndarray:
+        """:meth:`logit` without input validation, for callers that validated already."""
+        return self._forward(ops, validate=False)[0]
 
     def probability(self, ops: object) -> np.ndarray:
         """P(stable) for ``(n, 3)`` points, shape ``(n,)``."""

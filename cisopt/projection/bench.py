@@ -1,0 +1,170 @@
+"""`cisopt bench projection`: every projector side by side, in one run.
+
+On ``n`` tentative actions drawn uniformly over the action box
+``[-Pmax, Pmax] x [-Qmax, Qmax]`` with vd uniform in ``[v_min, v_max]``:
+
+* ``in S∩A_op``: share of outputs in ``S_tau ∩ A_op`` (final DNN2 check);
+* ``truly stable``: share of outputs stable by closed-loop eigenvalues;
+* distance ratio to the exact projection onto ``S_tau ∩ A_op`` (a dense
+  polar search on DNN2, :mod:`cisopt.projection.reference`), median and max
+  over the actions that needed a projection;
+* latency per action for single calls - median, p95 and p99 over the actions
+  that needed a projection, and the median over all - and for one batched
+  call; evaluations per action (DNN2; eigen-solves for the oracle);
+  fallbacks.
+
+The oracle (thousands of eigen-solves per action) runs on the first
+``oracle_n`` actions only, as stated in its row.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from cisopt.model.stability import eigen_stability
+from cisopt.projection.base import Guarantee, Status
+from cisopt.projection.reference import dense_polar_projection
+from cisopt.projection.registry import PROJECTORS, make_projector
+from cisopt.region.region import StabilityRegion
+
+__all__ = ["BenchRow", "bench_projection", "format_table", "exact_distances"]
+
+
+@dataclass(frozen=True)
+class BenchRow:
+    """One projector's figures."""
+
+    method: str
+    n: int
+    in_safe_set: float
+    truly_stable: float
+    ratio_median: float
+    ratio_max: float
+    n_projected: int
+    latency_median_us: float
+    latency_p95_us: float
+    latency_p99_us: float
+    latency_all_median_us: float
+    batched_us_per_action: float
+    evals_per_action: float
+    fallbacks: int
+    infeasible: int
+
+
+def exact_distances(region: StabilityRegion, actions: np.ndarray, vd: np.ndarray,
+                    projector) -> np.ndarray:
+    """Distance of each action to ``S_tau ∩ A_op`` by dense polar search on DNN2."""
+    b = projector.bounds(vd, None)
+    out = np.empty(len(actions))
+    for k in range(len(actions)):
+        bk = b[k]
+        i_u = actions[k] / vd[k]
+
+        def adm(pts, bk=bk):
+            ok = bk.contains(pts)
+            if ok.any():
+                ok[ok] = projector.logit(np.full(int(ok.sum()), bk.vd[0]), pts[ok]) >= 0.0
+            return ok
+
+        x, _ = dense_polar_projection(adm, i_u, float(np.hypot(*i_u)) + projector.limits.i_max)
+        out[k] = np.inf if x is None else np.hypot(*(x - i_u))
+    return out
+
+
+def bench_projection(
+    *,
+    n: int = 10_000,
+    seed: int = 0,
+    methods: tuple[str, ...] = PROJECTORS,
+    oracle_n: int = 200,
+    region: StabilityRegion | None = None,
+    progress=None,
+) -> list[BenchRow]:
+    """Run the benchmark; returns one row per method."""
+    projs = {m: make_projector(m, **({"region": region} if region else {})) for m in methods}
+    any_p = next(iter(projs.values()))
+    lim = any_p.limits
+    rng = np.random.default_rng(seed)
+    vd = rng.uniform(lim.v_min, lim.v_max, n)
+    actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
+    ref_proj = make_projector("bisection", region=any_p.region)
+    d_ref = exact_distances(any_p.region, actions, vd, ref_proj)
+    rows = []
+    for m, p in projs.items():
+        k = min(n, oracle_n) if m == "oracle" else n
+        a, v = actions[:k], vd[:k]
+        if hasattr(p, "reset"):
+            p.reset()
+        lat = np.empty(k)
+        singles = []
+        for j in range(k):
+            t0 = time.perf_counter()
+            singles.append(p.project(a[j : j + 1], v[j]))
+            lat[j] = time.perf_counter() - t0
+        if hasattr(p, "reset"):
+            p.reset()
+        t0 = time.perf_counter()
+        batch = p.project(a, v)
+        t_batch = time.perf_counter() - t0
+        op = np.concatenate([r.op for r in singles])
+        status = np.concatenate([r.status for r in singles])
+        dist = np.concatenate([r.distance for r in singles])
+        evals = np.concatenate([r.evals for r in singles])
+        b = p.bounds(v, None)
+        in_limits = b.contains(op[:, 1:3])
+        in_safe = in_limits & (p.logit(v, op[:, 1:3]) >= 0.0)
+        truth = eigen_stability(op, p.region.params).stable
+        need = d_ref[:k] > 1e-9
+        if p.guarantee in (Guarantee.STABILITY, Guarantee.TRUTH):
+            ratio = dist[need] / d_ref[:k][need]
+        else:
+            ratio = np.array([np.nan])
+        rows.append(BenchRow(
+            method=m,
+            n=k,
+            in_safe_set=float(in_safe.mean()),
+            truly_stable=float(truth.mean()),
+            ratio_median=float(np.median(ratio)),
+            ratio_max=float(np.max(ratio)),
+            n_projected=int(need.sum()),
+            latency_median_us=float(np.median(lat[need]) * 1e6) if need.any() else 0.0,
+            latency_p95_us=float(np.percentile(lat[need], 95) * 1e6) if need.any() else 0.0,
+            latency_p99_us=float(np.percentile(lat[need], 99) * 1e6) if need.any() else 0.0,
+            latency_all_median_us=float(np.median(lat) * 1e6),
+            batched_us_per_action=float(t_batch / k * 1e6),
+            evals_per_action=float(evals.mean()),
+            fallbacks=int((status == Status.FALLBACK).sum()),
+            infeasible=int((status == Status.INFEASIBLE).sum()),
+        ))
+        del batch
+        if progress is not None:
+            progress(len(rows), len(projs))
+    return rows
+
+
+def format_table(rows: list[BenchRow]) -> str:
+    """Markdown table of the benchmark rows."""
+    head = ("| method | n | in S∩A_op | truly stable | ratio median | ratio max | latency of "
+            "projected actions, median / p95 / p99 (µs) | latency, all actions, median (µs) | "
+            "batched (µs/action) | evals/action | fallbacks |")
+    sep = "|" + "---|" * 11
+    lines = [head, sep]
+    for r in rows:
+        ratio_med = "—" if np.isnan(r.ratio_median) else f"{r.ratio_median:.4f}"
+        ratio_max = "—" if np.isnan(r.ratio_max) else f"{r.ratio_max:.3f}"
+        lines.append(
+            f"| {r.method} | {r.n} | {100 * r.in_safe_set:.2f} % | {100 * r.truly_stable:.2f} % | "
+            f"{ratio_med} | {ratio_max} | {r.latency_median_us:.0f} / {r.latency_p95_us:.0f} / "
+            f"{r.latency_p99_us:.0f} | {r.latency_all_median_us:.0f} | "
+            f"{r.batched_us_per_action:.1f} | {r.evals_per_action:.1f} | "
+            f"{r.fallbacks} |"
+        )
+    return "\n".join(lines)
+
+
+def rows_to_dicts(rows: list[BenchRow]) -> list[dict]:
+    """Rows as plain dictionaries."""
+    return [asdict(r) for r in rows]
