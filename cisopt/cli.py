@@ -262,7 +262,8 @@ def _print_region_metrics(region) -> None:
     print(f"tau = {region.tau:.6g} (calibrated: no truly unstable calibration point "
           "at or above it)")
     if cal:
-        print(f"calibration ({cal['n']} points): stable share given up "
+        print(f"calibration ({cal['n']} uniform + {cal.get('n_boundary', 0)} boundary points): "
+              "stable share given up "
               f"{100 * cal['stable_share_given_up']:.3f} % at tau vs "
               f"{100 * cal['stable_share_given_up_at_0.5']:.3f} % at 0.5")
     for key in ("at_tau", "at_0.5"):
@@ -278,6 +279,12 @@ def _print_region_metrics(region) -> None:
               f"{ev.get('band_margin_per_s')} 1/s: {r.get('band_n', 0)} points, accuracy "
               f"{100 * r.get('band_accuracy', float('nan')):.2f} %, false-safe "
               f"{100 * r.get('band_false_safe_rate', float('nan')):.2f} %")
+    be = m.get("boundary_evaluation")
+    if be:
+        print(f"held-out points within ~0.05 A of the true boundary ({be['n']}, "
+              f"{be['n_unstable']} unstable): false-safe "
+              f"{100 * be['false_safe_rate_at_tau']:.3f} % of unstable at tau "
+              f"({100 * be['false_safe_rate_at_0.5']:.3f} % at 0.5)")
     d1 = m.get("dnn1")
     if d1:
         print("DNN1 (held-out scan points): |Z| rel. error median "

@@ -174,3 +174,38 @@ def test_region_command_prints_and_plots(tmp_path, capsys):
     assert png.stat().st_size > 10_000 and roc.stat().st_size > 10_000
     assert main(["region", "--param", "Lg=0.01"]) == 2
     assert "trained for other system parameters" in capsys.readouterr().err
+
+
+def test_project_single_and_csv(tmp_path, capsys):
+    assert main(["project", "--method", "qp", "--vd", "171.5", "--id", "18", "--iq", "-8.7"]) == 0
+    assert "projected" in capsys.readouterr().out
+    src = _write(tmp_path / "ops.csv", "vd,id,iq\n171.5,18,-8.7\n150,0,0\n111.6,8,-18\n")
+    out = tmp_path / "proj.csv"
+    assert main(["project", "--method", "bisection", "--input", str(src), "--output",
+                 str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0])[:9] == ["vd", "id_raw", "iq_raw", "id", "iq", "status", "distance",
+                                 "evals", "time_us"]
+    assert [r["status"] for r in rows] == ["projected", "unchanged", "projected"]
+    from cisopt.region import load_default_region
+
+    region = load_default_region()
+    ops = np.array([[float(r["vd"]), float(r["id"]), float(r["iq"])] for r in rows])
+    assert region.is_safe(ops).all()
+    assert (tmp_path / "proj.csv.manifest.json").exists()
+    assert main(["project", "--method", "bisection", "--vd", "250", "--id", "1",
+                 "--iq", "1"]) == 2
+    assert "vd must be a finite float in [100, 200] V" in capsys.readouterr().err
+
+
+def test_bench_projection_small(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "projection", "--n", "40", "--oracle-n", "3", "--output",
+                 str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| bisection | 40 |" in table and "| oracle | 3 |" in table
+    rows = json.loads(out.read_text())
+    by = {r["method"]: r for r in rows}
+    for m in ("bisection", "nlp", "qp"):
+        assert by[m]["in_safe_set"] == 1.0
+    assert (tmp_path / "bench.json.manifest.json").exists()

@@ -33,7 +33,7 @@ class DNN2Config:
     """
 
     hidden: tuple[int, ...] = (64, 64)
-    epochs: int = 60
+    epochs: int = 80
     batch_size: int = 2048
     lr: float = 3e-3
     weight_decay: float = 0.0

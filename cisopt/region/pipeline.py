@@ -15,9 +15,13 @@ Pipeline (paper Sec. III-C-1, with the choices documented in the README):
    measured to miss the accuracy target (README); ``dnn1-gnc`` labels are
    always computed on the evaluation set and their agreement reported.
 4. **DNN2** learns P(stable | o) by binary cross-entropy.
-5. **Calibrate tau** on a separate calibration set labelled by eigenvalues:
+5. **Calibrate tau** on a separate calibration set labelled by eigenvalues -
+   uniform points *and* points within ~0.05 A of the true boundary (found by
+   bisection on the eigenvalue labels), because projected actions land on
+   the learned boundary and a uniform set almost never samples there: tau is
    the smallest probability above every truly unstable calibration point
-   (never below 0.5); the stable share given up is reported.
+   (never below 0.5); the stable share given up is reported on the uniform
+   part.
 6. **Evaluate** on >= 20,000 held-out uniform points labelled by eigenvalues:
    accuracy, ROC AUC, AP, false-safe rate, overall and in the band
    ``|margin| < band_margin`` around the true boundary.
@@ -69,7 +73,9 @@ class RegionTrainConfig:
         n_uniform: Uniform random labelled points.
         n_boundary_seeds: Jittered pairs tried for boundary points.
         dnn2: DNN2 configuration.
-        n_calibration: Calibration points for tau.
+        n_calibration: Uniform calibration points for tau.
+        n_calibration_boundary_seeds: Jittered pairs tried for calibration
+            points at the *true* boundary, where projected actions land.
         n_evaluation: Held-out evaluation points (>= 20,000 by the spec).
         band_margin: Half-width (1/s) of the boundary band of the evaluation.
         dnn1_eval_points: Evaluation points on which DNN1-GNC labels are scored.
@@ -84,10 +90,11 @@ class RegionTrainConfig:
     vd_range: tuple[float, float] = (100.0, 200.0)
     id_range: tuple[float, float] = (-20.0, 20.0)
     iq_range: tuple[float, float] = (-20.0, 20.0)
-    n_uniform: int = 150_000
-    n_boundary_seeds: int = 150_000
+    n_uniform: int = 200_000
+    n_boundary_seeds: int = 600_000
     dnn2: DNN2Config = field(default_factory=DNN2Config)
     n_calibration: int = 20_000
+    n_calibration_boundary_seeds: int = 100_000
     n_evaluation: int = 20_000
     band_margin: float = 0.5
     dnn1_eval_points: int = 5_000
@@ -293,11 +300,18 @@ def train_region(
     cal_ops, cal_truth = evaluation_set(cfg, params, salt=2)
     p_cal = region.probability(cal_ops)
     unstable = ~cal_truth.stable
-    p_max_unstable = float(p_cal[unstable].max()) if unstable.any() else 0.0
+    rng_cal = np.random.default_rng([cfg.seed, 7919, 3])
+    cb_ops, cb_lab = boundary_samples(eig_label, cfg, rng_cal,
+                                      n_seeds=cfg.n_calibration_boundary_seeds)
+    p_cb = region.probability(cb_ops) if len(cb_ops) else np.zeros(0)
+    p_unstable = np.concatenate([p_cal[unstable], p_cb[~cb_lab]])
+    p_max_unstable = float(p_unstable.max()) if p_unstable.size else 0.0
     tau = float(min(max(0.5, np.nextafter(p_max_unstable, 1.0)), 1.0 - 1e-12))
     stable_cal = cal_truth.stable
     calibration = {
         "n": int(cal_ops.shape[0]),
+        "n_boundary": int(len(cb_ops)),
+        "max_p_truly_unstable_uniform": float(p_cal[unstable].max()) if unstable.any() else 0.0,
         "tau": tau,
         "max_p_truly_unstable": p_max_unstable,
         "stable_share_given_up": float((p_cal[stable_cal] < tau).mean()),
@@ -309,6 +323,19 @@ def train_region(
     ev_ops, ev_truth = evaluation_set(cfg, params, salt=1)
     p_ev = region.probability(ev_ops)
     band = np.abs(ev_truth.margin) < cfg.band_margin
+    rng_ev = np.random.default_rng([cfg.seed, 7919, 4])
+    eb_ops, eb_lab = boundary_samples(eig_label, cfg, rng_ev,
+                                      n_seeds=cfg.n_calibration_boundary_seeds)
+    p_eb = region.probability(eb_ops)
+    metrics["boundary_evaluation"] = {
+        "n": int(len(eb_ops)),
+        "n_unstable": int((~eb_lab).sum()),
+        "false_safe_rate_at_tau": float((p_eb[~eb_lab] >= tau).mean()) if (~eb_lab).any()
+        else 0.0,
+        "false_safe_rate_at_0.5": float((p_eb[~eb_lab] >= 0.5).mean()) if (~eb_lab).any()
+        else 0.0,
+        "accuracy_at_tau": float(((p_eb >= tau) == eb_lab).mean()),
+    }
     metrics["evaluation"] = {
         "at_tau": classification_report(ev_truth.stable, p_ev, tau, band),
         "at_0.5": classification_report(ev_truth.stable, p_ev, 0.5, band),

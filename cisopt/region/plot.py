@@ -93,9 +93,9 @@ def plot_slices(
     ]
     extra, labels = axes.ravel()[0].get_legend_handles_labels()
     fig.legend(handles + extra, [h.get_label() for h in handles] + labels,
-               loc="lower center", ncol=2 + len(labels), frameon=False)
+               loc="lower center", ncol=4, frameon=False)
     fig.suptitle("Stability region slices: green stable, red unstable (ground truth)")
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.04 + 0.03 * ((2 + len(labels) + 3) // 4), 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=120)
     plt.close(fig)
