@@ -48,6 +48,8 @@ __all__ = [
     "ProjectionResult",
     "Projector",
     "Guarantee",
+    "PointSolution",
+    "PointwiseProjector",
 ]
 
 
@@ -473,6 +475,73 @@ class Projector(ABC):
     @abstractmethod
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         """Map tentative currents ``(n, 2)`` into the admissible set at ``b.vd``."""
+
+
+@dataclass
+class PointSolution:
+    """What :meth:`PointwiseProjector._solve_point` returns for one point."""
+
+    i: np.ndarray
+    ok: bool
+    evals: int
+    iterations: int
+    reason: str = ""
+
+
+class PointwiseProjector(Projector):
+    """Base of the solver-based methods that treat one point at a time.
+
+    The batch is first checked in one DNN2 call; admissible points are kept;
+    each other point goes to :meth:`_solve_point` with a start point from
+    :meth:`start_point`.
+    """
+
+    #: Start where the segment to the origin crosses the DNN2 boundary.
+    seed_on_segment: bool = True
+
+    def start_point(self, i_u: np.ndarray, bk: Bounds) -> tuple[np.ndarray, int]:
+        """Start point ``(x0, evaluations)`` for one tentative point.
+
+        ``i_u`` is clipped into the box and the current disc, then moved to
+        where the segment towards the admissible origin crosses the DNN2
+        boundary: far from the boundary the logit saturates and its local
+        model is useless; on the boundary it is accurate.
+        """
+        lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
+        hi = np.array([bk.id_hi[0], bk.iq_max[0]])
+        x = np.clip(i_u, lo, hi)
+        nrm = np.hypot(*x)
+        if nrm > bk.i_max:
+            x = x * (bk.i_max / nrm)
+        evals = 1
+        if self.seed_on_segment and self.logit(bk.vd, x[None])[0] < 0:
+            seed, e, found = self.bisect_to_feasible(bk.vd, x, None, bk)
+            evals += e
+            if found:
+                x = seed
+        return x, evals
+
+    def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        n = i_u.shape[0]
+        out = i_u.copy()
+        ok = np.ones(n, dtype=bool)
+        evals = np.ones(n, dtype=int)
+        iters = np.zeros(n, dtype=int)
+        reason = [""] * n
+        raw_ok = b.contains(i_u) & (self.logit(b.vd, i_u) >= 0.0)
+        for k in np.flatnonzero(~raw_ok):
+            bk = b[k]
+            x0, e0 = self.start_point(i_u[k], bk)
+            sol = self._solve_point(i_u[k], x0, bk)
+            out[k], ok[k] = sol.i, sol.ok
+            evals[k] += e0 + sol.evals
+            iters[k] = sol.iterations
+            reason[k] = sol.reason
+        return HookResult(out, ok, evals, iters, reason)
+
+    @abstractmethod
+    def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
+        """Project one tentative point ``i_u`` (2,) starting from ``x0``."""
 
 
 def _polar_lattice(i_max: float, rings: int = 20, per_ring: int = 48) -> np.ndarray:

@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from cisopt.projection.base import Bounds, HookResult, Projector
+from cisopt.projection.base import Bounds, PointSolution, PointwiseProjector
 
 __all__ = ["NLPProjector"]
 
 
-class NLPProjector(Projector):
+class NLPProjector(PointwiseProjector):
     """CasADi/IPOPT projection on the differentiable DNN2.
 
     Args:
@@ -68,36 +68,14 @@ class NLPProjector(Projector):
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, self.limits.i_max**2])
 
-    def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
-        n = i_u.shape[0]
-        out = i_u.copy()
-        ok = np.ones(n, dtype=bool)
-        evals = np.ones(n, dtype=int)
-        iters = np.zeros(n, dtype=int)
-        reason = [""] * n
-        raw_ok = b.contains(i_u) & (self.logit(b.vd, i_u) >= 0.0)
-        for k in np.flatnonzero(~raw_ok):
-            lbx = [b.id_lo[k], -b.iq_max[k]]
-            ubx = [b.id_hi[k], b.iq_max[k]]
-            x0 = np.clip(i_u[k], lbx, ubx)
-            nrm = np.hypot(*x0)
-            if nrm > b.i_max:
-                x0 *= b.i_max / nrm
-            if self.logit(b.vd[k : k + 1], x0[None])[0] < 0:
-                # start where the segment to the origin crosses the boundary
-                x_seed, e, good = self.bisect_to_feasible(b.vd[k : k + 1], x0, None, b[k])
-                evals[k] += e
-                if good:
-                    x0 = x_seed
-            sol = self._solver(x0=x0, p=[b.vd[k], *i_u[k]], lbx=lbx, ubx=ubx,
-                               lbg=self._lbg, ubg=self._ubg)
-            st = self._solver.stats()
-            iters[k] = int(st.get("iter_count", 0))
-            evals[k] += int(st.get("n_call_nlp_g", 0) or 0)
-            evals[k] += int(st.get("n_call_nlp_jac_g", 0) or 0)
-            x = np.asarray(sol["x"], dtype=float).ravel()
-            if not st.get("success", False) or not np.all(np.isfinite(x)):
-                ok[k] = False
-                reason[k] = f"IPOPT: {st.get('return_status', 'failed')}"
-            out[k] = x
-        return HookResult(out, ok, evals, iters, reason)
+    def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
+        lbx = [bk.id_lo[0], -bk.iq_max[0]]
+        ubx = [bk.id_hi[0], bk.iq_max[0]]
+        sol = self._solver(x0=x0, p=[bk.vd[0], *i_u], lbx=lbx, ubx=ubx,
+                           lbg=self._lbg, ubg=self._ubg)
+        st = self._solver.stats()
+        evals = int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
+        x = np.asarray(sol["x"], dtype=float).ravel()
+        good = bool(st.get("success", False)) and bool(np.all(np.isfinite(x)))
+        why = "" if good else f"IPOPT: {st.get('return_status', 'failed')}"
+        return PointSolution(x, good, evals, int(st.get("iter_count", 0)), why)

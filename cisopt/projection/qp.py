@@ -30,12 +30,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from cisopt.projection.base import Bounds, HookResult, Projector
+from cisopt.projection.base import Bounds, PointSolution, PointwiseProjector
 
 __all__ = ["QPProjector"]
 
 
-class QPProjector(Projector):
+class QPProjector(PointwiseProjector):
     """Sequential linearized QP projection with OSQP.
 
     Args:
@@ -65,7 +65,7 @@ class QPProjector(Projector):
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)
         self.trust_radius = float(trust_radius)
         self.seed_on_segment = bool(seed_on_segment)
-        self._poly_rhs = self.limits.i_max
+        self._i_lim = self.limits.i_max
         A = np.vstack([[1.0, 1.0], np.eye(2), [1.0, 1.0]])
         self._A = sp.csc_matrix(A)
         self._m = A.shape[0]
@@ -91,7 +91,7 @@ class QPProjector(Projector):
     def _into_limits(self, x, lo, hi):
         x = np.clip(x, lo, hi)
         nrm = np.hypot(*x)
-        return x * (self._poly_rhs / nrm) if nrm > self._poly_rhs else x
+        return x * (self._i_lim / nrm) if nrm > self._i_lim else x
 
     def _qp(self, i_u, x_k, g_k, grad, lo, hi, delta, radius):
         Ax = self._A.data.copy()
@@ -103,7 +103,7 @@ class QPProjector(Projector):
         lo_t = np.maximum(lo, x_k - radius)
         hi_t = np.minimum(hi, x_k + radius)
         lower = np.concatenate([[delta - g_k + grad @ x_k], lo_t, np.full(self._m - 3, -np.inf)])
-        upper = np.concatenate([[np.inf], hi_t, np.full(self._m - 3, self._poly_rhs)])
+        upper = np.concatenate([[np.inf], hi_t, np.full(self._m - 3, self._i_lim)])
         self._solver.update(q=-2.0 * i_u, Ax=Ax, l=lower, u=upper)
         self._solver.warm_start(x=x_k)
         res = self._solver.solve(raise_error=False)
@@ -118,70 +118,49 @@ class QPProjector(Projector):
             return self._into_limits(x_k + radius * grad / gn, lo, hi), True, res.info.iter
         return res.x, False, res.info.iter
 
-    def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
-        n = i_u.shape[0]
-        out = i_u.copy()
-        ok = np.ones(n, dtype=bool)
-        evals = np.ones(n, dtype=int)
-        iters = np.zeros(n, dtype=int)
-        reason = [""] * n
-        raw_ok = b.contains(i_u) & (self.logit(b.vd, i_u) >= 0.0)
-        for k in np.flatnonzero(~raw_ok):
-            vd = b.vd[k : k + 1]
-            lo = np.array([b.id_lo[k], -b.iq_max[k]])
-            hi = np.array([b.id_hi[k], b.iq_max[k]])
-            x = np.clip(i_u[k], lo, hi)
-            nrm = np.hypot(*x)
-            if nrm > self._poly_rhs:
-                x *= self._poly_rhs / nrm
-            # Seed: where the segment from the clipped point to the (admissible)
-            # origin crosses the DNN2 boundary - a point where the linearization
-            # is accurate. Without it the saturated logit far from the boundary
-            # sends the SQP to distant boundary pieces.
-            if self.seed_on_segment and self.logit(vd, x[None])[0] < 0:
-                x_seed, e, good = self.bisect_to_feasible(vd, x, None, b[k])
-                evals[k] += e
-                if good:
-                    x = x_seed
-            best_feasible = None
-            delta = self.delta
-            radius = self.trust_radius
-            g_prev = -np.inf
-            solved_any = False
-            for _ in range(self.max_sqp):
-                g, grad = self.region.grad_logit(np.array([[vd[0], *x]]))
-                g = float(g[0]) - self.logit_tau
-                grad = grad[0, 1:3]
-                evals[k] += 1
-                if g >= 0 and (best_feasible is None or
-                               np.hypot(*(x - i_u[k])) < np.hypot(*(best_feasible - i_u[k]))):
-                    best_feasible = x.copy()
-                if g < 0 and g <= g_prev:
-                    radius *= 0.5
-                elif g > g_prev:
-                    radius = min(2.0 * radius, 4.0 * self.limits.i_max)
-                g_prev = g
-                x_new, solved, it = self._qp(i_u[k], x, g, grad, lo, hi, delta, radius)
-                iters[k] += int(it)
-                if not solved or not np.all(np.isfinite(x_new)):
+    def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
+        vd = bk.vd
+        lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
+        hi = np.array([bk.id_hi[0], bk.iq_max[0]])
+        x = x0
+        evals = iters = 0
+        best_feasible = None
+        delta = self.delta
+        radius = self.trust_radius
+        g_prev = -np.inf
+        solved_any = False
+        for _ in range(self.max_sqp):
+            g, grad = self.region.grad_logit(np.array([[vd[0], *x]]))
+            g = float(g[0]) - self.logit_tau
+            grad = grad[0, 1:3]
+            evals += 1
+            if g >= 0 and (best_feasible is None
+                           or np.hypot(*(x - i_u)) < np.hypot(*(best_feasible - i_u))):
+                best_feasible = x.copy()
+            if g < 0 and g <= g_prev:
+                radius *= 0.5
+            elif g > g_prev:
+                radius = min(2.0 * radius, 4.0 * self.limits.i_max)
+            g_prev = g
+            x_new, solved, it = self._qp(i_u, x, g, grad, lo, hi, delta, radius)
+            iters += int(it)
+            if not solved or not np.all(np.isfinite(x_new)):
+                break
+            solved_any = True
+            step = np.hypot(*(x_new - x))
+            x = x_new
+            if step < self.tol:
+                g_new = float(self.logit(vd, x[None])[0])
+                evals += 1
+                if g_new >= 0:
                     break
-                solved_any = True
-                step = np.hypot(*(x_new - x))
-                x = x_new
-                if step < self.tol:
-                    g_new = float(self.logit(vd, x[None])[0])
-                    evals[k] += 1
-                    if g_new >= 0:
-                        break
-                    delta = max(4 * delta, -2 * g_new)  # demand more margin and continue
-            g_fin = float(self.logit(vd, x[None])[0])
-            evals[k] += 1
-            if g_fin < 0 or not solved_any:
-                x, e, good = self.bisect_to_feasible(vd, x, best_feasible, b[k])
-                evals[k] += e
-                if not good:
-                    ok[k] = False
-                    reason[k] = "qp: OSQP failed" if not solved_any else \
-                        "qp: no DNN2-feasible point after SQP and backtracking"
-            out[k] = x
-        return HookResult(out, ok, evals, iters, reason)
+                delta = max(4 * delta, -2 * g_new)  # demand more margin and continue
+        evals += 1
+        if float(self.logit(vd, x[None])[0]) < 0 or not solved_any:
+            x, e, found = self.bisect_to_feasible(vd, x, best_feasible, bk)
+            evals += e
+            if not found:
+                why = ("qp: OSQP failed" if not solved_any
+                       else "qp: no DNN2-feasible point after SQP and backtracking")
+                return PointSolution(x, False, evals, iters, why)
+        return PointSolution(x, True, evals, iters)
