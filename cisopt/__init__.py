@@ -15,3 +15,17 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = ["__version__"]
+
+
+def _register_envs() -> None:
+    """Register ``cisopt/ESSFrequency-v0`` with gymnasium (entry point imported lazily)."""
+    try:
+        import gymnasium as gym
+    except ImportError:  # pragma: no cover - gymnasium is a dependency
+        return
+    if "cisopt/ESSFrequency-v0" not in gym.registry:
+        gym.register(id="cisopt/ESSFrequency-v0",
+                     entry_point="cisopt.envs.ess_frequency:ESSFrequencyEnv")
+
+
+_register_envs()

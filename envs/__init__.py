@@ -1,5 +1,12 @@
 """Gymnasium environments of cisopt, installed as ``cisopt.envs``.
 
-The frequency-regulation environment ``cisopt/ESSFrequency-v0`` (issue 5)
-will live here; today the package holds no environment.
+``cisopt/ESSFrequency-v0`` is registered when :mod:`cisopt.envs` is imported
+(``import cisopt`` does it).
 """
+
+from __future__ import annotations
+
+from cisopt.envs.ess_frequency import ESSFrequencyEnv, FrequencyParams, solve_pcc_voltage
+from cisopt.envs.wrappers import SafetyFilter
+
+__all__ = ["ESSFrequencyEnv", "FrequencyParams", "SafetyFilter", "solve_pcc_voltage"]

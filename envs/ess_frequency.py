@@ -1,0 +1,380 @@
+r"""`cisopt/ESSFrequency-v0`: an ESS converter supporting grid frequency (paper Sec. II-III).
+
+Each decision step ``t`` is one load-disturbance scenario ``dP_t``; within it
+the short-term frequency response is simulated by the discretized swing
+equation with damping (paper eq. 2), sub-stepped ``n_sub`` times:
+
+.. math::
+
+    \Delta f_{k+1} = \Delta f_k + \frac{\delta t}{2H}
+        \big(\Delta P_t + P_{ESS}(t) - D\,\Delta f_k\big)
+    \qquad (\text{per unit of } S_{base} \text{ and } f_0)
+
+*Sign.* ``dP_t`` is the net generation surplus without the ESS (a load step
+is negative) and ``P_ESS > 0`` is discharge into the grid, so discharging
+raises the frequency. The paper writes ``dP_t - P_ESS`` (its eq. 2), which is
+the same physics with ``P_ESS`` counted as absorbed power; cisopt keeps the
+paper's sign of ``P_ESS`` everywhere else (``P = P_dis - P_ch``, eqs. 3-7).
+
+*ESS* (eqs. 3-10): ``P = P_dis - P_ch`` with ``P_dis = max(P, 0)``,
+``P_ch = max(-P, 0)``; ``SOC_{t+1} = SOC_t + (eta_c P_ch - P_dis / eta_d) dt / E``.
+The battery cannot leave ``[SOC_min, SOC_max]``: power beyond what the SOC
+allows is not delivered (and flagged).
+
+*PCC voltage.* The grid source amplitude ``Vg(t)`` follows an exogenous,
+seeded profile; the PCC voltage then follows from the converter's own
+injection through ``Lg`` (``v = vg + j w0 Lg i`` with ``i = (P + jQ)/vd`` in
+the PLL frame, paper convention ``Q = vd iq``):
+``(vd^2 + X Q)^2 + (X P)^2 = Vg^2 vd^2``, ``X = w0 Lg``, the high-voltage
+root. The *measured* vd that the agent and the filter see at step t is the
+circuit's answer with the previous action; the operating point that
+actually occurs after the action is computed again from the circuit with
+the executed action. No real root means voltage collapse: the episode
+terminates.
+
+Action (``Box(-1, 1, (2,))``; with ``p_only=True`` ``(1,)`` and Q = 0):
+
+=====  ==============================  ======================
+index  meaning                         scaling
+=====  ==============================  ======================
+0      active power P_ESS (W)          ``a0 * Pmax``
+1      reactive power Q_ESS (var)      ``a1 * Qmax``
+=====  ==============================  ======================
+
+Observation (``Box(-10, 10, (6,))``, float32; paper eq. 14):
+
+=====  ======================================  ===========================
+index  quantity                                scaling
+=====  ======================================  ===========================
+0      SOC                                     ``2 SOC - 1``
+1      disturbance dP_t (W)                    ``/ dp_scale``
+2      frequency deviation df_t (Hz)           ``/ 1 Hz``
+3      measured vd (V)                         ``(vd - 150 V) / 50 V``
+4      Q_ESS of the last step (var)            ``/ Qmax``
+5      estimated margin m_hat(o_t)             ``tanh((logit - logit tau) / 5)``
+=====  ======================================  ===========================
+
+Reward: ``-|df(t+1)|`` in Hz (paper eq. 17).
+
+Episode end: ``truncated`` after ``episode_steps`` (50, as the paper's
+evaluation); ``terminated`` on voltage collapse.
+
+``info`` holds the executed action (W, var), the operating point before
+(measured vd, commanded currents) and after (the circuit's vd and the
+currents that P and Q then need), the DNN2 margin and the eigenvalue
+ground truth of the actual operating point, the within-step peak |df|, the
+SOC, and a flag for each violated constraint.
+
+All randomness (disturbances, grid-voltage profile, initial SOC) comes from
+``reset(seed=...)`` through ``self.np_random``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.model.params import VSCParams
+from cisopt.model.stability import eigen_stability
+from cisopt.model.vsc import GridFollowingVSC
+from cisopt.projection.base import OperatingLimits
+from cisopt.region.region import StabilityRegion, load_default_region
+
+__all__ = ["FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage"]
+
+
+@dataclass(frozen=True)
+class FrequencyParams:
+    """Frequency dynamics, disturbances and grid-voltage profile.
+
+    Attributes:
+        s_base: System base power (W).
+        f0: Nominal frequency (Hz).
+        H: Inertia constant (s).
+        D: Damping (per unit power per unit frequency).
+        dt: Decision interval (s).
+        n_sub: Sub-steps of the swing equation within a decision interval.
+        episode_steps: Decision steps per episode.
+        step_prob: Probability that a new load step starts at a decision step.
+        step_max: Largest load-step magnitude (W).
+        renewable_sigma: Std of the renewable fluctuation (W).
+        renewable_rho: AR(1) coefficient of the renewable fluctuation.
+        vg_nominal: Grid source amplitude without variation (V, peak phase).
+        vg_swing: Relative amplitude of the slow grid-voltage variation.
+        vg_period_steps: Period of that variation (decision steps).
+        vg_noise: Relative std of the step-to-step voltage noise.
+        soc_init: Range of the initial SOC.
+        dp_scale: Observation scale of dP (W).
+
+    The defaults are calibrated so that with no ESS the maximum |df| over
+    the standard 50-step evaluation episode is about 0.73 Hz (the paper's
+    base case, 0.7338 Hz); `python benchmarks/bench_env.py` prints it.
+    """
+
+    s_base: float = 60e3
+    f0: float = 50.0
+    H: float = 2.5
+    D: float = 5.0
+    dt: float = 1.0
+    n_sub: int = 100
+    episode_steps: int = 50
+    step_prob: float = 0.3
+    step_max: float = 4600.0
+    renewable_sigma: float = 550.0
+    renewable_rho: float = 0.8
+    vg_nominal: float = 155.6
+    vg_swing: float = 0.12
+    vg_period_steps: float = 40.0
+    vg_noise: float = 0.01
+    soc_init: tuple[float, float] = (0.4, 0.6)
+    dp_scale: float = 5000.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "soc_init":
+                lo, hi = v
+                if not 0.0 <= lo <= hi <= 1.0:
+                    raise InvalidParameterError(f"soc_init must be [lo, hi] within [0, 1]; got {v}")
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InvalidParameterError(f"{f.name} must be a finite number >= 0; got {v!r}")
+        for name in ("s_base", "f0", "H", "D", "dt", "n_sub", "episode_steps", "vg_nominal"):
+            if getattr(self, name) <= 0:
+                raise InvalidParameterError(f"{name} must be > 0; got {getattr(self, name)!r}")
+
+
+def solve_pcc_voltage(vg: float, P: float, Q: float, X: float) -> float | None:
+    """PCC d-axis voltage for grid amplitude ``vg`` and injection (P, Q) through ``X``.
+
+    Solves ``(vd^2 + X Q)^2 + (X P)^2 = vg^2 vd^2`` (paper convention
+    Q = vd iq, q axis leading) for the high-voltage root; ``None`` when no
+    operating point exists (voltage collapse).
+    """
+    b = vg * vg - 2.0 * X * Q
+    disc = b * b - 4.0 * X * X * (P * P + Q * Q)
+    if b <= 0.0 or disc < 0.0:
+        return None
+    u = 0.5 * (b + math.sqrt(disc))
+    return math.sqrt(u) if u > 0 else None
+
+
+class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
+    """ESS frequency support with converter-grid interaction stability (see module doc).
+
+    Args:
+        params: Frequency and disturbance parameters.
+        vsc: Converter and grid parameters (ground truth and Lg).
+        limits: Operating limits (Pmax, Qmax, imax, SOC, vd range).
+        region: The learned stability region for the observed margin.
+        p_only: Act on P only (Q = 0).
+
+    Example:
+        >>> env = ESSFrequencyEnv()
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.shape, env.action_space.shape
+        ((6,), (2,))
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        params: FrequencyParams | None = None,
+        vsc: VSCParams | None = None,
+        limits: OperatingLimits | None = None,
+        region: StabilityRegion | None = None,
+        p_only: bool = False,
+        **overrides: Any,
+    ) -> None:
+        super().__init__()
+        if overrides:
+            names = [f.name for f in fields(FrequencyParams)]
+            for k in overrides:
+                if k not in names:
+                    raise InvalidParameterError(
+                        f"unknown environment parameter {k!r}{did_you_mean(k, names)}"
+                    )
+            params = FrequencyParams(**{**(params or FrequencyParams()).__dict__, **overrides})
+        self.params = params or FrequencyParams()
+        self.vsc = vsc or VSCParams()
+        self.limits = limits or OperatingLimits()
+        self.region = region or load_default_region(self.vsc)
+        self.p_only = bool(p_only)
+        self._model = GridFollowingVSC(self.vsc)
+        self._X = self.vsc.w0 * self.vsc.Lg
+        self.action_space = spaces.Box(-1.0, 1.0, (1 if self.p_only else 2,), dtype=np.float32)
+        self.observation_space = spaces.Box(-10.0, 10.0, (6,), dtype=np.float32)
+        self._t = 0
+
+    # ----------------------------------------------------------- helpers
+    def action_to_power(self, action: np.ndarray) -> tuple[float, float]:
+        """Normalized action -> (P in W, Q in var), clipped to the action box."""
+        a = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
+        P = float(a[0]) * self.limits.p_max
+        Q = 0.0 if self.p_only else float(a[1]) * self.limits.q_max
+        return P, Q
+
+    def power_to_action(self, P: float, Q: float) -> np.ndarray:
+        """(P, Q) -> normalized action of this environment's action space."""
+        a = [P / self.limits.p_max] if self.p_only else [P / self.limits.p_max,
+                                                          Q / self.limits.q_max]
+        return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
+
+    @property
+    def measured_vd(self) -> float:
+        """The vd the controller measures before choosing its action (V)."""
+        return self._vd
+
+    @property
+    def soc(self) -> float:
+        """State of charge."""
+        return self._soc
+
+    def _vg(self, t: int) -> float:
+        p = self.params
+        return p.vg_nominal * (
+            1.0 + p.vg_swing * math.sin(2 * math.pi * t / p.vg_period_steps + self._vg_phase)
+            + self._vg_noise[min(t, len(self._vg_noise) - 1)]
+        )
+
+    def _margin(self, vd: float, P: float, Q: float) -> float:
+        o = np.array([[vd, P / vd, Q / vd]])
+        return float(self.region.logit(o)[0] - self.region.logit_tau)
+
+    def _obs(self) -> np.ndarray:
+        p = self.params
+        return np.array(
+            [
+                2.0 * self._soc - 1.0,
+                self._dp / p.dp_scale,
+                self._df * p.f0,
+                (self._vd - 150.0) / 50.0,
+                self._q / self.limits.q_max,
+                math.tanh(self._margin(self._vd, self._p, self._q) / 5.0),
+            ],
+            dtype=np.float32,
+        ).clip(-10.0, 10.0)
+
+    # ------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode: draw the disturbances, the voltage profile and the SOC."""
+        super().reset(seed=seed)
+        p = self.params
+        rng = self.np_random
+        n = p.episode_steps + 1
+        steps = np.zeros(n)
+        level = 0.0
+        for k in range(n):
+            if rng.random() < p.step_prob:
+                level = float(rng.uniform(-p.step_max, p.step_max))
+            steps[k] = level
+        ren = np.zeros(n)
+        for k in range(1, n):
+            ren[k] = p.renewable_rho * ren[k - 1] + p.renewable_sigma * math.sqrt(
+                1 - p.renewable_rho**2) * float(rng.standard_normal())
+        self._dp_seq = steps + ren
+        self._vg_phase = float(rng.uniform(0.0, 2 * math.pi))
+        self._vg_noise = p.vg_noise * rng.standard_normal(n)
+        self._soc = float(rng.uniform(*p.soc_init))
+        self._t = 0
+        self._df = 0.0
+        self._p = 0.0
+        self._q = 0.0
+        self._dp = float(self._dp_seq[0])
+        vd = solve_pcc_voltage(self._vg(0), 0.0, 0.0, self._X)
+        self._vd = float(vd)
+        return self._obs(), {"dp": self._dp, "vd": self._vd, "soc": self._soc}
+
+    def step(self, action: np.ndarray):
+        """Execute one decision step (see the module doc for the order of events)."""
+        p, lim = self.params, self.limits
+        P_cmd, Q_cmd = self.action_to_power(action)
+        vd_before = self._vd
+        # --- the battery delivers only what the SOC allows over this interval
+        p_dis_max = max(0.0, (self._soc - lim.soc_min) * lim.energy * lim.eta_d / p.dt)
+        p_ch_max = max(0.0, (lim.soc_max - self._soc) * lim.energy / (lim.eta_c * p.dt))
+        P = min(max(P_cmd, -p_ch_max), p_dis_max)
+        soc_violation = P != P_cmd
+        Q = Q_cmd
+        # --- the operating point that actually occurs
+        vg = self._vg(self._t)
+        vd_after = solve_pcc_voltage(vg, P, Q, self._X)
+        collapse = vd_after is None
+        if collapse:
+            vd_after = float("nan")
+            actual_op = np.array([np.nan, np.nan, np.nan])
+            truly_stable, true_margin, margin_hat = False, float("-inf"), float("-inf")
+        else:
+            actual_op = np.array([vd_after, P / vd_after, Q / vd_after])
+            truth = eigen_stability(actual_op, model=self._model)
+            truly_stable, true_margin = bool(truth.stable[0]), float(truth.margin[0])
+            margin_hat = self._margin(vd_after, P, Q)
+        # --- frequency within the step (eq. 2, sub-stepped)
+        dp_pu = self._dp / p.s_base
+        pe_pu = P / p.s_base
+        h = p.dt / p.n_sub
+        df = self._df
+        peak = abs(df)
+        traj = np.empty(p.n_sub + 1)
+        traj[0] = df
+        for k in range(p.n_sub):
+            df = df + h / (2.0 * p.H) * (dp_pu + pe_pu - p.D * df)
+            traj[k + 1] = df
+            peak = max(peak, abs(df))
+        self._df = df
+        # --- ESS state (eq. 7)
+        p_dis, p_ch = max(P, 0.0), max(-P, 0.0)
+        self._soc += (lim.eta_c * p_ch - p_dis / lim.eta_d) * p.dt / lim.energy
+        self._soc = min(max(self._soc, lim.soc_min), lim.soc_max)
+        self._p, self._q = P, Q
+        self._t += 1
+        reward = -abs(self._df) * p.f0
+        i_cmd = math.hypot(P, Q) / vd_before
+        i_act = math.hypot(P, Q) / vd_after if not collapse else float("inf")
+        info = {
+            "step": self._t,
+            "dp": self._dp,
+            "action_executed": np.array([P, Q]),
+            "action_commanded": np.array([P_cmd, Q_cmd]),
+            "op_before": np.array([vd_before, P / vd_before, Q / vd_before]),
+            "op_after": actual_op,
+            "vd_before": vd_before,
+            "vd_after": vd_after,
+            "vg": vg,
+            "margin_hat": margin_hat,
+            "truly_stable": truly_stable,
+            "true_margin": true_margin,
+            "df": self._df * p.f0,
+            "df_peak": peak * p.f0,
+            "df_trajectory": traj * p.f0,
+            "soc": self._soc,
+            "p_dis": p_dis,
+            "p_ch": p_ch,
+            "violations": {
+                "soc": soc_violation,
+                "current_limit": i_act > lim.i_max + 1e-9,
+                "current_limit_commanded": i_cmd > lim.i_max + 1e-9,
+                "voltage": collapse or not (lim.v_min <= vd_after <= lim.v_max),
+                "voltage_collapse": collapse,
+                "unstable": not truly_stable,
+            },
+        }
+        if not collapse:
+            self._dp = float(self._dp_seq[min(self._t, len(self._dp_seq) - 1)])
+            # what the converter measures next: the new grid voltage, this injection
+            vd_meas = solve_pcc_voltage(self._vg(self._t), P, Q, self._X)
+            if vd_meas is None:
+                collapse = True
+                info["violations"]["voltage_collapse"] = True
+            else:
+                self._vd = vd_meas
+        terminated = collapse
+        truncated = self._t >= p.episode_steps and not terminated
+        return self._obs(), reward, terminated, truncated, info
