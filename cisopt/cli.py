@@ -421,6 +421,24 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_agent(args: argparse.Namespace) -> int:
+    from cisopt.agents import AgentConfig, train_agent
+
+    cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
+                      p_only=args.p_only)
+    t0 = time.perf_counter()
+    _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
+    last = rows[-10:]
+    if last:
+        print(f"{len(rows)} episodes; last {len(last)}: return "
+              f"{np.mean([r['return'] for r in last]):.3f}, max |df| "
+              f"{np.mean([r['max_abs_df'] for r in last]):.3f} Hz, mean |df| "
+              f"{np.mean([r['mean_abs_df'] for r in last]):.3f} Hz")
+    print(f"wrote {args.output}/model.zip, training_log.csv, manifest.json in "
+          f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``cisopt`` (one subparser per verb)."""
@@ -531,6 +549,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="region model file (default: the shipped one)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_project)
+
+    p = sub.add_parser(
+        "train-agent",
+        help="train Safe-TD3 behind a projector",
+        description="Train Safe-TD3 (LayerNorm 400-300 actor and twin critics, prioritized "
+        "replay of executed actions, decaying exploration noise) in cisopt/ESSFrequency-v0 "
+        "behind the chosen projector ('none' trains unfiltered). Writes model.zip, "
+        "training_log.csv (episode return, max and mean |df|) and manifest.json.",
+    )
+    p.add_argument("--projector", default="bisection", choices=PROJECTORS)
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--output", default="agent", help="output folder (default ./agent)")
+    p.add_argument("--p-only", action="store_true", help="act on P only (Q = 0)")
+    p.set_defaults(func=_cmd_train_agent)
 
     p = sub.add_parser("bench", help="benchmarks (bench projection)",
                        description="Benchmarks that print their figures.")

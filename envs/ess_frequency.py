@@ -54,7 +54,8 @@ index  quantity                                scaling
 5      estimated margin m_hat(o_t)             ``tanh((logit - logit tau) / 5)``
 =====  ======================================  ===========================
 
-Reward: ``-|df(t+1)|`` in Hz (paper eq. 17).
+Reward: ``-|df(t+1)|`` in Hz (paper eq. 17), minus ``collapse_penalty`` on
+the step that collapses the PCC voltage.
 
 Episode end: ``truncated`` after ``episode_steps`` (50, as the paper's
 evaluation); ``terminated`` on voltage collapse.
@@ -111,6 +112,9 @@ class FrequencyParams:
         vg_noise: Relative std of the step-to-step voltage noise.
         soc_init: Range of the initial SOC.
         dp_scale: Observation scale of dP (W).
+        collapse_penalty: Extra negative reward (Hz) when the PCC voltage
+            collapses; without it ending the episode early would *raise*
+            the return, since every step's reward is <= 0.
 
     The defaults are calibrated so that with no ESS the maximum |df| over
     the standard 50-step evaluation episode is about 0.73 Hz (the paper's
@@ -134,6 +138,7 @@ class FrequencyParams:
     vg_noise: float = 0.01
     soc_init: tuple[float, float] = (0.4, 0.6)
     dp_scale: float = 5000.0
+    collapse_penalty: float = 10.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -376,5 +381,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
             else:
                 self._vd = vd_meas
         terminated = collapse
+        if collapse:
+            reward -= p.collapse_penalty
         truncated = self._t >= p.episode_steps and not terminated
         return self._obs(), reward, terminated, truncated, info

@@ -209,3 +209,12 @@ def test_bench_projection_small(tmp_path, capsys):
     for m in ("bisection", "nlp", "qp"):
         assert by[m]["in_safe_set"] == 1.0
     assert (tmp_path / "bench.json.manifest.json").exists()
+
+
+def test_train_agent_smoke(tmp_path, capsys):
+    out = tmp_path / "agent"
+    assert main(["train-agent", "--projector", "bisection", "--steps", "150", "--seed", "1",
+                 "--output", str(out)]) == 0
+    assert (out / "model.zip").exists() and (out / "manifest.json").exists()
+    rows = list(csv.DictReader((out / "training_log.csv").open()))
+    assert rows and {"return", "max_abs_df", "mean_abs_df"} <= set(rows[0])

@@ -1,0 +1,210 @@
+r"""Safe-TD3 (paper Algorithm 2, Table II) on stable-baselines3's TD3.
+
+Differences from SB3's TD3, each the paper's:
+
+* the replay buffer stores the **executed** (projected) action, read from
+  ``info["action_applied"]`` of the :class:`~cisopt.envs.SafetyFilter`,
+  not the raw policy output SB3 stores by default (Algorithm 2, line 15);
+* actor and twin critics are 400-300 MLPs with **LayerNorm** and ReLU, the
+  actor ending in tanh scaled to the bounds;
+* **prioritized replay** (:mod:`cisopt.agents.per`): importance weights in
+  the critic loss, priorities from the TD errors;
+* Gaussian exploration noise starting at **0.9** and decaying
+  (:class:`DecayingGaussianNoise`);
+* the soft-update rate is **reduced late in training**
+  (:class:`SoftUpdateSchedule`).
+
+Table II: batch 256, buffer 1e6, learning rates 1e-4, gamma 0.99, target
+policy smoothing 0.1.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3.policies import TD3Policy
+from torch import nn
+
+from cisopt.agents.per import PrioritizedReplayBuffer
+
+__all__ = [
+    "SafeTD3",
+    "LayerNormTD3Policy",
+    "DecayingGaussianNoise",
+    "SoftUpdateSchedule",
+    "layer_norm_mlp",
+    "PAPER_HYPERPARAMETERS",
+]
+
+#: Table II of the paper.
+PAPER_HYPERPARAMETERS: dict[str, Any] = {
+    "batch_size": 256,
+    "buffer_size": 1_000_000,
+    "learning_rate": 1e-4,
+    "gamma": 0.99,
+    "target_policy_noise": 0.1,
+}
+
+
+def layer_norm_mlp(n_in: int, n_out: int, hidden: tuple[int, ...], squash: bool) -> nn.Sequential:
+    """``Linear -> LayerNorm -> ReLU`` per hidden layer, then ``Linear`` (and tanh)."""
+    layers: list[nn.Module] = []
+    width = n_in
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.LayerNorm(h), nn.ReLU()]
+        width = h
+    layers.append(nn.Linear(width, n_out))
+    if squash:
+        layers.append(nn.Tanh())
+    return nn.Sequential(*layers)
+
+
+class LayerNormTD3Policy(TD3Policy):
+    """TD3 policy whose actor and critics are LayerNorm MLPs (default 400-300)."""
+
+    def __init__(self, *args: Any, hidden: tuple[int, ...] = (400, 300), **kwargs: Any) -> None:
+        self._hidden = tuple(hidden)
+        kwargs.setdefault("net_arch", list(hidden))
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor=None):
+        """SB3's actor with its network replaced by a LayerNorm MLP."""
+        actor = super().make_actor(features_extractor)
+        n_in = actor.features_dim
+        n_out = int(np.prod(self.action_space.shape))
+        actor.mu = layer_norm_mlp(n_in, n_out, self._hidden, squash=True).to(self.device)
+        return actor
+
+    def make_critic(self, features_extractor=None):
+        """SB3's twin critics with LayerNorm MLPs."""
+        critic = super().make_critic(features_extractor)
+        n_in = critic.features_extractor.features_dim + int(np.prod(self.action_space.shape))
+        nets = []
+        for k in range(critic.n_critics):
+            q = layer_norm_mlp(n_in, 1, self._hidden, squash=False).to(self.device)
+            critic.add_module(f"qf{k}", q)
+            nets.append(q)
+        critic.q_networks = nets
+        return critic
+
+
+class DecayingGaussianNoise(ActionNoise):
+    """Gaussian exploration noise whose std decays linearly from ``sigma0`` to ``sigma_min``.
+
+    Args:
+        dim: Action dimension.
+        sigma0: Initial std (the paper's initial exploration rate 0.9).
+        sigma_min: Final std.
+        decay_steps: Environment steps over which the std decays.
+        seed: Seed of the noise generator.
+    """
+
+    def __init__(self, dim: int, sigma0: float = 0.9, sigma_min: float = 0.05,
+                 decay_steps: int = 10_000, seed: int | None = None) -> None:
+        super().__init__()
+        self.dim, self.sigma0, self.sigma_min = dim, sigma0, sigma_min
+        self.decay_steps = max(1, int(decay_steps))
+        self.steps = 0
+        self._rng = np.random.default_rng(seed)
+
+    @property
+    def sigma(self) -> float:
+        """Current standard deviation."""
+        frac = min(1.0, self.steps / self.decay_steps)
+        return self.sigma0 + frac * (self.sigma_min - self.sigma0)
+
+    def __call__(self) -> np.ndarray:
+        """One noise sample; advances the decay by one step."""
+        s = self.sigma
+        self.steps += 1
+        return (s * self._rng.standard_normal(self.dim)).astype(np.float32)
+
+    def reset(self) -> None:
+        """The decay runs across episodes; nothing to reset."""
+
+
+class SoftUpdateSchedule(BaseCallback):
+    """Reduce TD3's soft-update rate ``tau`` by ``factor`` after ``late_fraction`` of training."""
+
+    def __init__(self, total_steps: int, late_fraction: float = 0.7, factor: float = 0.2) -> None:
+        super().__init__()
+        self.total_steps, self.late_fraction, self.factor = total_steps, late_fraction, factor
+        self._tau0: float | None = None
+
+    def _on_step(self) -> bool:
+        if self._tau0 is None:
+            self._tau0 = self.model.tau
+        late = self.num_timesteps >= self.late_fraction * self.total_steps
+        self.model.tau = self._tau0 * (self.factor if late else 1.0)
+        return True
+
+
+class SafeTD3(TD3):
+    """TD3 that learns from executed actions, with prioritized replay.
+
+    Use it with the default :class:`LayerNormTD3Policy` (pass
+    ``policy="LayerNormTD3Policy"`` or the class) and
+    ``replay_buffer_class=PrioritizedReplayBuffer`` for the paper's agent;
+    with a plain ``ReplayBuffer`` the critic loss is the usual unweighted one.
+    """
+
+    policy_aliases = {**TD3.policy_aliases, "LayerNormTD3Policy": LayerNormTD3Policy}
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
+        """Store the action the safety filter executed instead of the raw one."""
+        executed = [info.get("action_applied") for info in infos]
+        if all(a is not None for a in executed):
+            buffer_action = self.policy.scale_action(np.asarray(executed, dtype=np.float32))
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """TD3 updates with importance-weighted critic loss and priority updates."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        per = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
+        actor_losses, critic_losses = [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = getattr(data, "discounts", None)
+            discounts = self.gamma if discounts is None else discounts
+            with th.no_grad():
+                noise = data.actions.clone().data.normal_(0, self.target_policy_noise)
+                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                next_actions = (self.actor_target(data.next_observations) + noise).clamp(-1, 1)
+                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+                next_q, _ = th.min(next_q, dim=1, keepdim=True)
+                target = data.rewards + (1 - data.dones) * discounts * next_q
+            current = self.critic(data.observations, data.actions)
+            weights = data.weights if per else th.ones_like(target)
+            critic_loss = sum((weights * (q - target) ** 2).mean() for q in current)
+            critic_losses.append(float(critic_loss.item()))
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            if per:
+                td = (current[0] - target).detach().cpu().numpy()
+                self.replay_buffer.update_priorities(data.indices, td)
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss = -self.critic.q1_forward(
+                    data.observations, self.actor(data.observations)).mean()
+                actor_losses.append(float(actor_loss.item()))
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                polyak_update(self.critic_batch_norm_stats,
+                              self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats,
+                              self.actor_batch_norm_stats_target, 1.0)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))

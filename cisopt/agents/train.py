@@ -1,0 +1,142 @@
+"""`cisopt train-agent`: train Safe-TD3 behind one projector, log and save it."""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+from cisopt.agents.per import PrioritizedReplayBuffer
+from cisopt.agents.safe_td3 import (
+    PAPER_HYPERPARAMETERS,
+    DecayingGaussianNoise,
+    LayerNormTD3Policy,
+    SafeTD3,
+    SoftUpdateSchedule,
+)
+
+__all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "EpisodeLogger"]
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Safe-TD3 training configuration (defaults: the paper's Table II where it gives one).
+
+    Attributes:
+        projector: Registered projector name (``"none"`` trains unfiltered;
+            ``"limits"`` is the paper's Case 1; ``"bisection"`` its Case 2).
+        steps: Environment steps.
+        seed: Seed of the environment, the networks and the noise.
+        hidden: Hidden widths of actor and critics.
+        learning_starts: Random-policy steps before learning.
+        tau: Soft-update rate before it is reduced late in training.
+        per_alpha: Prioritization exponent.
+        noise_sigma0, noise_sigma_min: Exploration noise std, start and end.
+        p_only: Act on P only.
+    """
+
+    projector: str = "bisection"
+    steps: int = 20_000
+    seed: int = 0
+    hidden: tuple[int, ...] = (400, 300)
+    learning_starts: int = 500
+    tau: float = 0.005
+    per_alpha: float = 0.6
+    noise_sigma0: float = 0.9
+    noise_sigma_min: float = 0.05
+    p_only: bool = False
+
+
+def make_training_env(config: AgentConfig, **env_kwargs: Any):
+    """The environment an agent trains in: filtered unless ``projector == "none"``."""
+    from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+
+    env = ESSFrequencyEnv(p_only=config.p_only, **env_kwargs)
+    return env if config.projector == "none" else SafetyFilter(env, config.projector)
+
+
+def build_agent(config: AgentConfig, env) -> SafeTD3:
+    """Safe-TD3 with the paper's hyperparameters and the schedules."""
+    dim = int(np.prod(env.action_space.shape))
+    return SafeTD3(
+        LayerNormTD3Policy,
+        env,
+        policy_kwargs={"hidden": tuple(config.hidden)},
+        replay_buffer_class=PrioritizedReplayBuffer,
+        replay_buffer_kwargs={"alpha": config.per_alpha, "beta_steps": max(1, config.steps)},
+        action_noise=DecayingGaussianNoise(dim, config.noise_sigma0, config.noise_sigma_min,
+                                           decay_steps=int(0.8 * config.steps),
+                                           seed=config.seed),
+        learning_starts=config.learning_starts,
+        tau=config.tau,
+        seed=config.seed,
+        verbose=0,
+        device="cpu",
+        **PAPER_HYPERPARAMETERS,
+    )
+
+
+class EpisodeLogger(BaseCallback):
+    """Per-episode return, max and mean |df| (the paper's Figs. 8 and 10), and projections."""
+
+    def __init__(self, progress: Callable[[int, int], None] | None = None,
+                 total: int = 0) -> None:
+        super().__init__()
+        self.rows: list[dict[str, float]] = []
+        self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
+        self.progress, self.total = progress, total
+
+    def _on_step(self) -> bool:
+        info = self.locals["infos"][0]
+        self._ret += float(self.locals["rewards"][0])
+        self._dfs.append(abs(float(info["df"])))
+        proj = info.get("projection")
+        self._proj += int(proj is not None and proj["status"] != 0)
+        self._unstable += int(not info["truly_stable"])
+        if self.locals["dones"][0]:
+            self.rows.append({
+                "episode": len(self.rows) + 1, "timesteps": self.num_timesteps,
+                "return": self._ret, "max_abs_df": max(self._dfs), "mean_abs_df": float(
+                    np.mean(self._dfs)), "length": len(self._dfs), "projections": self._proj,
+                "truly_unstable_steps": self._unstable,
+            })
+            self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
+        if self.progress is not None and self.num_timesteps % 100 == 0:
+            self.progress(self.num_timesteps, self.total)
+        return True
+
+
+def train_agent(config: AgentConfig, output: str | Path | None = None, *,
+                progress: Callable[[int, int], None] | None = None) -> tuple[SafeTD3, list[dict]]:
+    """Train, then (with ``output``) save ``model.zip``, ``training_log.csv`` and a manifest."""
+    from cisopt.manifest import build_manifest
+
+    env = make_training_env(config)
+    model = build_agent(config, env)
+    logger = EpisodeLogger(progress, config.steps)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=config.steps,
+                callback=CallbackList([logger, SoftUpdateSchedule(config.steps)]))
+    wall = time.perf_counter() - t0
+    if progress is not None:
+        progress(config.steps, config.steps)
+    if output is not None:
+        out = Path(output)
+        out.mkdir(parents=True, exist_ok=True)
+        model.save(out / "model.zip")
+        if logger.rows:
+            with (out / "training_log.csv").open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(logger.rows[0]))
+                w.writeheader()
+                w.writerows(logger.rows)
+        manifest = build_manifest(kind="agent", config=asdict(config), seed=config.seed)
+        manifest["train_seconds"] = wall
+        (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+    return model, logger.rows

@@ -1,0 +1,132 @@
+"""Safe-TD3 pieces: prioritized replay, executed-action storage, checkpoints, seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+
+from cisopt.agents import AgentConfig, SafeTD3, SumTree, build_agent, make_training_env
+from cisopt.agents.per import PrioritizedReplayBuffer
+from cisopt.agents.safe_td3 import DecayingGaussianNoise
+
+
+def test_sum_tree_matches_brute_force():
+    rng = np.random.default_rng(0)
+    for cap in (1, 5, 64, 1000):
+        t = SumTree(cap)
+        p = rng.random(cap) * 3
+        t.update(np.arange(cap), p)
+        p[rng.integers(0, cap, 3)] = 0.0
+        t.update(np.arange(cap), p)
+        assert np.isclose(t.total, p.sum())
+        prefix = rng.uniform(0, p.sum(), 500)
+        brute = np.searchsorted(np.cumsum(p), prefix, side="right")
+        assert np.array_equal(t.find(prefix), np.minimum(brute, cap - 1))
+
+
+def _buffer(n=50, alpha=0.7):
+    obs = spaces.Box(-1, 1, (2,), dtype=np.float32)
+    act = spaces.Box(-1, 1, (1,), dtype=np.float32)
+    buf = PrioritizedReplayBuffer(100, obs, act, device="cpu", alpha=alpha, beta0=0.5,
+                                  beta_steps=10)
+    for k in range(n):
+        buf.add(np.zeros(2), np.zeros(2), np.array([k / n]), np.array([0.0]),
+                np.array([False]), [{}])
+    return buf
+
+
+def test_per_sampling_matches_a_brute_force_sampler():
+    buf = _buffer()
+    rng = np.random.default_rng(1)
+    td = rng.random(50) * 5
+    buf.update_priorities(np.arange(50), td)
+    expected = (np.abs(td) + buf.eps) ** buf.alpha
+    expected /= expected.sum()
+    counts = np.zeros(50)
+    for _ in range(4000):
+        counts += np.bincount(buf.sample_indices(64, rng), minlength=50)
+    freq = counts / counts.sum()
+    # brute-force sampler with the same probabilities, for the tolerance
+    brute = np.bincount(rng.choice(50, size=int(counts.sum()), p=expected), minlength=50)
+    tol = 4 * np.abs(brute / brute.sum() - expected).max() + 1e-3
+    assert np.abs(freq - expected).max() < tol
+
+
+def test_importance_weights_formula():
+    buf = _buffer()
+    td = np.linspace(0.1, 2.0, 50)
+    buf.update_priorities(np.arange(50), td)
+    buf.n_sampled = 5  # beta halfway from 0.5 to 1
+    assert np.isclose(buf.beta, 0.75)
+    p = (td + buf.eps) ** buf.alpha
+    P = p / p.sum()
+    w = (50 * P) ** -0.75
+    idx = np.array([0, 10, 49])
+    assert np.allclose(buf.importance_weights(idx), w[idx] / w.max())
+    batch = buf.sample(8)
+    assert batch.weights.shape == (8, 1) and float(batch.weights.max()) <= 1.0 + 1e-6
+
+
+def test_new_transitions_get_the_largest_priority():
+    buf = _buffer(n=10)
+    buf.update_priorities(np.arange(10), np.full(10, 3.0))
+    buf.add(np.zeros(2), np.zeros(2), np.array([0.0]), np.array([0.0]), np.array([False]), [{}])
+    leaves = buf.tree.leaves()
+    assert np.isclose(leaves[10], leaves[:10].max())
+
+
+def test_noise_decays_from_paper_value():
+    n = DecayingGaussianNoise(2, sigma0=0.9, sigma_min=0.1, decay_steps=10, seed=0)
+    assert n.sigma == 0.9
+    for _ in range(10):
+        n()
+    assert np.isclose(n.sigma, 0.1)
+
+
+class _Record(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.applied, self.raw = [], []
+
+    def _on_step(self):
+        info = self.locals["infos"][0]
+        self.applied.append(info["action_applied"])
+        self.raw.append(self.locals["buffer_actions"][0].copy())
+        return True
+
+
+def test_buffer_stores_the_executed_action():
+    cfg = AgentConfig(projector="bisection", steps=120, learning_starts=200, hidden=(32, 32),
+                      seed=3)
+    env = make_training_env(cfg)
+    model = build_agent(cfg, env)
+    rec = _Record()
+    model.learn(total_timesteps=120, callback=rec)
+    n = len(rec.applied)
+    stored = model.replay_buffer.actions[:n, 0]
+    applied = np.asarray(rec.applied)
+    raw = np.asarray(rec.raw)
+    assert np.allclose(stored, applied, atol=1e-6)
+    assert np.abs(raw - applied).max() > 1e-3  # the filter did change some actions
+
+
+def test_train_save_load_and_seed(tmp_path):
+    cfg = AgentConfig(projector="qp", steps=260, learning_starts=60, hidden=(32, 32), seed=5)
+
+    def run():
+        env = make_training_env(cfg)
+        m = build_agent(cfg, env)
+        m.learn(total_timesteps=cfg.steps)
+        return m
+
+    a, b = run(), run()
+    pa = [p.detach().numpy() for p in a.actor.parameters()]
+    pb = [p.detach().numpy() for p in b.actor.parameters()]
+    assert all(np.array_equal(x, y) for x, y in zip(pa, pb, strict=True))
+    a.save(tmp_path / "m.zip")
+    c = SafeTD3.load(tmp_path / "m.zip", device="cpu")
+    obs = np.zeros((4, 6), dtype=np.float32)
+    assert np.allclose(a.predict(obs, deterministic=True)[0], c.predict(obs, deterministic=True)[0])
+    assert isinstance(c.actor.mu[1], th.nn.LayerNorm)
