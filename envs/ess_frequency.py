@@ -238,6 +238,11 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._vd
 
     @property
+    def last_injection(self) -> tuple[float, float]:
+        """(P, Q) the converter injects while vd is measured (W, var)."""
+        return self._p, self._q
+
+    @property
     def soc(self) -> float:
         """State of charge."""
         return self._soc

@@ -11,6 +11,19 @@ latter).
 When the measured vd lies outside ``[v_min, v_max]`` the admissible set is
 empty by definition (paper eq. 10): the filter executes zero power and
 reports status ``INFEASIBLE`` - it never forwards an unchecked action.
+
+**Voltage guard** (``voltage_guard=True``, default). The paper's A_op bounds
+the *measured* vd, but on this weak grid the action itself moves vd through
+``Lg`` - far enough to leave ``[v_min, v_max]`` or to collapse the PCC voltage.
+The guard predicts the post-action vd from the grid's Thevenin estimate -
+``X = w0 Lg`` (the grid impedance the impedance scan measures) and
+``Vg = |v - j X i|`` from the measured vd and the present injection - and,
+if the projected action would leave the voltage range, collapse, exceed the
+current limit at the new vd, land outside ``S_tau`` at the new operating
+point, or sit so close to the nose of the PV curve that a grid-voltage sag
+of ``vg_margin`` (8 %) before the next step would collapse it, scales it
+towards zero power by bisection on the scale (zero power itself checked).
+The scale is reported as ``info["projection"]["voltage_guard"]``.
 """
 
 from __future__ import annotations
@@ -20,6 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from cisopt.envs.ess_frequency import solve_pcc_voltage
 from cisopt.projection import Projector, Status, make_projector
 
 __all__ = ["SafetyFilter"]
@@ -43,8 +57,11 @@ class SafetyFilter(gym.Wrapper):
         ['distance', 'evals', 'reason']
     """
 
-    def __init__(self, env: gym.Env, projector: Projector | str, **options: Any) -> None:
+    def __init__(self, env: gym.Env, projector: Projector | str, *,
+                 voltage_guard: bool = True, vg_margin: float = 0.08, **options: Any) -> None:
         super().__init__(env)
+        self.voltage_guard = bool(voltage_guard)
+        self.vg_margin = float(vg_margin)
         base = env.unwrapped
         if isinstance(projector, str):
             options.setdefault("region", base.region)
@@ -66,6 +83,7 @@ class SafetyFilter(gym.Wrapper):
                 "reason": f"measured vd {vd:.1f} V outside [{lim.v_min:g}, {lim.v_max:g}] V: "
                           "zero power executed",
                 "method": self.projector.name,
+                "voltage_guard": 0.0,
             }
             executed = (0.0, 0.0)
         else:
@@ -77,10 +95,55 @@ class SafetyFilter(gym.Wrapper):
                 "distance": float(res.distance[0]), "evals": int(res.evals[0]),
                 "iterations": int(res.iterations[0]), "wall_time": res.wall_time,
                 "reason": res.reason[0], "method": self.projector.name,
+                "voltage_guard": 1.0,
             }
+        if self.voltage_guard and proj["status"] != int(Status.INFEASIBLE):
+            scale = self._guard(base, executed)
+            if scale < 1.0:
+                executed = (executed[0] * scale, executed[1] * scale)
+                proj["status"] = int(Status.PROJECTED) if scale > 0 else int(Status.FALLBACK)
+                proj["status_name"] = Status(proj["status"]).name.lower()
+                proj["distance"] = float(np.hypot(P - executed[0], Q - executed[1]) / vd)
+            proj["voltage_guard"] = scale
         applied = base.power_to_action(*executed)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info["projection"] = proj
         info["action_raw"] = np.asarray(action, dtype=np.float32)
         info["action_applied"] = applied
         return obs, reward, terminated, truncated, info
+
+    def _post_action_ok(self, base: Any, vg: float, X: float, P: float, Q: float) -> bool:
+        lim = self.projector.limits
+        vd = solve_pcc_voltage(vg, P, Q, X)
+        if vd is None or not (lim.v_min <= vd <= lim.v_max):
+            return False
+        if np.hypot(P, Q) / vd > lim.i_max:
+            return False
+        op = np.array([[vd, P / vd, Q / vd]])
+        return bool(self.projector.region.logit(op)[0] >= self.projector.logit_tau)
+
+    def _guard(self, base: Any, executed: tuple[float, float]) -> float:
+        """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible."""
+        vd = base.measured_vd
+        X = base.vsc.w0 * base.vsc.Lg
+        p_prev, q_prev = base.last_injection
+        vg = float(np.hypot(vd + X * q_prev / vd, X * p_prev / vd))
+        P, Q = executed
+
+        def ok(p: float, q: float) -> bool:
+            # admissible now, and still solvable if the grid voltage sags by vg_margin
+            return self._post_action_ok(base, vg, X, p, q) and (
+                solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is not None)
+
+        if ok(P, Q):
+            return 1.0
+        lo, hi = 0.0, 1.0
+        if not ok(0.0, 0.0):
+            return 0.0
+        for _ in range(20):
+            mid = 0.5 * (lo + hi)
+            if ok(mid * P, mid * Q):
+                lo = mid
+            else:
+                hi = mid
+        return lo

@@ -136,3 +136,34 @@ def test_filter_refuses_out_of_range_voltage():
     assert info["projection"]["status"] == Status.INFEASIBLE
     assert np.all(info["action_executed"] == 0.0)
     assert "outside [100, 200] V" in info["projection"]["reason"]
+
+
+@pytest.mark.parametrize("name", ["bisection", "nlp"])
+def test_voltage_guard_prevents_collapse_and_instability(name):
+    env = SafetyFilter(ESSFrequencyEnv(), name)
+    rng = np.random.default_rng(4)
+    env.reset(seed=21)
+    guarded = 0
+    for _ in range(300):
+        _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        assert not info["violations"]["voltage_collapse"]
+        assert info["truly_stable"]
+        lim = env.projector.limits
+        assert lim.v_min <= info["vd_after"] <= lim.v_max
+        guarded += info["projection"]["voltage_guard"] < 1.0
+        if term or trunc:
+            env.reset()
+    assert guarded > 0
+
+
+def test_without_the_guard_random_actions_collapse_the_voltage():
+    env = SafetyFilter(ESSFrequencyEnv(), "bisection", voltage_guard=False)
+    rng = np.random.default_rng(4)
+    env.reset(seed=21)
+    collapses = 0
+    for _ in range(300):
+        _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        collapses += info["violations"]["voltage_collapse"]
+        if term or trunc:
+            env.reset()
+    assert collapses > 0
