@@ -1,11 +1,12 @@
 """Baseline controllers of cisopt, installed as ``cisopt.baselines``.
 
-One interface (:class:`Controller`): no ESS (the paper's base case) and
-frequency droop with Q-V support. TD3 without stability filter, Safe-TD3
-with each projector and the clairvoyant MPC bound are to come (issue 5).
+One interface (:class:`Controller`): no ESS (the paper's base case),
+frequency droop with optional Q-V support, and :class:`AgentController` for
+trained (Safe-)TD3 models. The clairvoyant MPC bound is to come (issue 5).
 """
 
+from cisopt.baselines.agent import AgentController
 from cisopt.baselines.base import Controller
 from cisopt.baselines.simple import Droop, NoESS
 
-__all__ = ["Controller", "Droop", "NoESS"]
+__all__ = ["AgentController", "Controller", "Droop", "NoESS"]

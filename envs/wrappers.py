@@ -20,7 +20,8 @@ The guard predicts the post-action vd from the grid's Thevenin estimate -
 ``Vg = |v - j X i|`` from the measured vd and the present injection - and,
 if the projected action would leave the voltage range, collapse, exceed the
 current limit at the new vd, land outside ``S_tau`` at the new operating
-point, or sit so close to the nose of the PV curve that a grid-voltage sag
+point (stability filters only: with ``limits`` the guard enforces the
+operating limits alone), or sit so close to the nose of the PV curve that a grid-voltage sag
 of ``vg_margin`` (8 %) before the next step would collapse it, scales it
 towards zero power by bisection on the scale (zero power itself checked).
 The scale is reported as ``info["projection"]["voltage_guard"]``.
@@ -34,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from cisopt.envs.ess_frequency import solve_pcc_voltage
-from cisopt.projection import Projector, Status, make_projector
+from cisopt.projection import Guarantee, Projector, Status, make_projector
 
 __all__ = ["SafetyFilter"]
 
@@ -119,6 +120,8 @@ class SafetyFilter(gym.Wrapper):
             return False
         if np.hypot(P, Q) / vd > lim.i_max:
             return False
+        if self.projector.guarantee not in (Guarantee.STABILITY, Guarantee.TRUTH):
+            return True  # `limits` / `none`: operating limits only, no stability
         op = np.array([[vd, P / vd, Q / vd]])
         return bool(self.projector.region.logit(op)[0] >= self.projector.logit_tau)
 

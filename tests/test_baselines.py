@@ -52,3 +52,19 @@ def test_p_only_droop_hits_the_static_transfer_limit():
             assert abs(info["action_executed"][0]) > 0.9 * info["vg"] ** 2 / (2 * X)
             break
     assert collapsed
+
+
+def test_agent_controller_wraps_a_trained_model(tmp_path):
+    from cisopt.agents import AgentConfig, build_agent, make_training_env
+    from cisopt.baselines import AgentController
+
+    cfg = AgentConfig(projector="bisection", steps=120, learning_starts=60, hidden=(16, 16))
+    model = build_agent(cfg, make_training_env(cfg))
+    model.learn(total_timesteps=cfg.steps)
+    model.save(tmp_path / "m.zip")
+    ctrl = AgentController(tmp_path / "m.zip", "tiny")
+    env = ESSFrequencyEnv()
+    obs, _ = env.reset(seed=0)
+    a = ctrl.act(obs)
+    assert env.action_space.contains(a)
+    assert np.allclose(a, model.predict(obs, deterministic=True)[0])
