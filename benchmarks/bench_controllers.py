@@ -55,8 +55,8 @@ def main() -> None:
         name, _, rest = spec.partition("=")
         path, _, proj = rest.partition(":")
         rows.append((name, AgentController(path, name), proj or None))
-    print(f"| controller | max \\|df\\| (Hz) | mean \\|df\\| (Hz) | steps outside S_tau | "
-          f"truly unstable | voltage collapses | projections | steps |")
+    print("| controller | max \\|df\\| (Hz) | mean \\|df\\| (Hz) | steps outside S_tau | "
+          "truly unstable | voltage collapses | projections | steps |")
     print("|---|---|---|---|---|---|---|---|")
     for name, ctrl, proj in rows:
         r = evaluate(ctrl, proj, args.episodes)
