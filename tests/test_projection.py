@@ -115,3 +115,11 @@ def test_property_outputs_are_admissible(P, Q, vd, name, projectors):
     assert b.contains(res.op[:, 1:3])[0]
     if name != "limits" and res.status[0] != Status.INFEASIBLE:
         assert p.region.is_safe(res.op, tau=p.tau)[0]
+
+
+def test_vd_and_soc_shapes_are_checked(projectors):
+    p = projectors["bisection"]
+    with pytest.raises(InvalidOperatingPointError, match=r"vd must be a scalar or have shape"):
+        p.project(np.zeros((2, 2)), [150.0, 150.0, 150.0])
+    with pytest.raises(InvalidOperatingPointError, match=r"soc must be a scalar"):
+        p.project(np.zeros((2, 2)), 150.0, soc=[0.5, 0.5, 0.5])

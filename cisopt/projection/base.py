@@ -288,9 +288,12 @@ class Projector(ABC):
             raise InvalidOperatingPointError(
                 f"{('P', 'Q')[c]} must be a finite number (row {r}); got {a[r, c]!r}"
             )
-        v = np.broadcast_to(np.asarray(vd, dtype=float), (n,)).copy() if np.ndim(vd) <= 1 else None
-        if v is None or v.shape != (n,):
-            raise InvalidOperatingPointError(f"vd must be a scalar or have shape ({n},)")
+        try:
+            v = np.broadcast_to(np.asarray(vd, dtype=float), (n,)).copy()
+        except ValueError:
+            raise InvalidOperatingPointError(
+                f"vd must be a scalar or have shape ({n},); got shape {np.shape(vd)}"
+            ) from None
         lim = self.limits
         badv = ~np.isfinite(v) | (v < lim.v_min) | (v > lim.v_max)
         if badv.any():
@@ -301,7 +304,12 @@ class Projector(ABC):
             )
         s = None
         if soc is not None:
-            s = np.broadcast_to(np.asarray(soc, dtype=float), (n,)).copy()
+            try:
+                s = np.broadcast_to(np.asarray(soc, dtype=float), (n,)).copy()
+            except ValueError:
+                raise InvalidOperatingPointError(
+                    f"soc must be a scalar or have shape ({n},); got shape {np.shape(soc)}"
+                ) from None
             bads = ~np.isfinite(s) | (s < lim.soc_min) | (s > lim.soc_max)
             if bads.any():
                 r = int(np.argmax(bads))
