@@ -13,7 +13,7 @@ import argparse
 
 import numpy as np
 
-from cisopt.baselines import AgentController, Droop, NoESS
+from cisopt.baselines import AgentController, ClairvoyantMPC, Droop, NoESS
 from cisopt.envs import ESSFrequencyEnv, SafetyFilter
 
 
@@ -51,6 +51,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = [("no ESS", NoESS(), None), ("droop (P only)", Droop(k_q=0.0), None),
             ("droop (P only) + bisection filter", Droop(k_q=0.0), "bisection")]
+    rows.append(("clairvoyant MPC (bound)", ClairvoyantMPC(), None))
     for spec in args.agent:
         name, _, rest = spec.partition("=")
         path, _, proj = rest.partition(":")

@@ -68,3 +68,27 @@ def test_agent_controller_wraps_a_trained_model(tmp_path):
     a = ctrl.act(obs)
     assert env.action_space.contains(a)
     assert np.allclose(a, model.predict(obs, deterministic=True)[0])
+
+
+def test_clairvoyant_mpc_is_admissible_and_beats_no_ess():
+    from cisopt.baselines import ClairvoyantMPC
+
+    env = ESSFrequencyEnv()
+    obs, _ = env.reset(seed=1000)
+    mpc = ClairvoyantMPC()
+    mpc.reset(env)
+    assert mpc.status == "Solve_Succeeded"
+    dfs, base = [], []
+    for _ in range(50):
+        obs, _, term, trunc, info = env.step(mpc.act(obs))
+        dfs.append(abs(info["df"]))
+        assert info["truly_stable"] and info["margin_hat"] >= 0.0
+        assert not any(info["violations"][k] for k in ("voltage", "current_limit", "soc"))
+        if term or trunc:
+            break
+    assert len(dfs) == 50
+    env.reset(seed=1000)
+    for _ in range(50):
+        _, _, term, trunc, info = env.step(np.zeros(2))
+        base.append(abs(info["df"]))
+    assert max(dfs) < 0.6 * max(base)

@@ -1,0 +1,128 @@
+r"""The clairvoyant MPC bound: the whole episode optimized with perfect foresight.
+
+Knowing the disturbance sequence ``dP_t`` and the grid-voltage profile
+``Vg(t)`` of the episode (read from the environment at ``reset``), one
+CasADi/IPOPT problem chooses every (P_t, Q_t) at once:
+
+.. math::
+
+    \min \sum_t |\Delta f_{t+1}| \quad\text{s.t.}\quad
+    \Delta f_{t+1} = a\,\Delta f_t + b\,(\Delta P_t + P_t)\ \text{(eq. 2, n_sub steps)},\
+    SOC_{t+1} = SOC_t - P^{dis}_t \Delta t/(\eta_d E) + \eta_c P^{ch}_t \Delta t/E,\
+    P_t = P^{dis}_t - P^{ch}_t,\ P^{dis}, P^{ch} \ge 0,
+
+    (v_t^2 + X Q_t)^2 + (X P_t)^2 = V_g(t)^2 v_t^2,\ 2 v_t^2 \ge V_g^2 - 2 X Q_t,\
+    v_{min} \le v_t \le v_{max},\
+    P_t^2 + Q_t^2 \le (i_{max} v_t)^2,\
+    \mathrm{logit\,DNN2}(v_t, P_t/v_t, Q_t/v_t) \ge \mathrm{logit}\,\tau,
+
+the same admissible set the filtered agents face, evaluated at the
+operating point that actually occurs (``v_t`` is the post-action PCC
+voltage). ``|.|`` is written with slacks. It is a lower bound on the max and
+mean |df| that any safe controller can reach on the episode - up to local
+optimality of IPOPT on this non-convex problem, which is warm-started from
+zero power (feasible whenever the grid voltage itself is in range).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cisopt.baselines.base import Controller
+
+__all__ = ["ClairvoyantMPC"]
+
+
+class ClairvoyantMPC(Controller):
+    """Open-loop optimal plan of the whole episode, replayed step by step.
+
+    Args:
+        max_iter: IPOPT iteration limit.
+        logit_margin: Margin beyond ``logit tau`` demanded of DNN2, so that
+            solver tolerances do not put a planned point just outside S_tau.
+
+    After :meth:`reset`, ``status`` is IPOPT's return status and ``plan`` the
+    planned ``(P_t, Q_t)``; a failed solve falls back to zero power for the
+    episode and says so in ``status``.
+    """
+
+    name = "mpc"
+
+    def __init__(self, max_iter: int = 3000, logit_margin: float = 1e-3) -> None:
+        self.max_iter = int(max_iter)
+        self.logit_margin = float(logit_margin)
+        self.plan = np.zeros((0, 2))
+        self.status = "not solved"
+        self._t = 0
+        self._p_max = self._q_max = 1.0
+
+    def reset(self, env: Any) -> None:
+        """Solve the episode's problem from the environment's scenario."""
+        import casadi as ca
+
+        p, lim = env.params, env.limits
+        T = p.episode_steps
+        X = env.vsc.w0 * env.vsc.Lg
+        dp = np.asarray(env._dp_seq[:T], dtype=float)
+        vg = np.array([env._vg(t) for t in range(T)])
+        h = p.dt / p.n_sub
+        a1 = 1.0 - h * p.D / (2.0 * p.H)
+        a = a1**p.n_sub
+        b = (1.0 - a) / p.D  # sum of the sub-step gains times h/(2H)
+        opti = ca.Opti()
+        pdis = opti.variable(T)
+        pch = opti.variable(T)
+        q = opti.variable(T)
+        v = opti.variable(T)
+        s = opti.variable(T)
+        df = opti.variable(T + 1)
+        soc = opti.variable(T + 1)
+        f = env.region.to_casadi()
+        opti.subject_to(df[0] == 0.0)
+        opti.subject_to(soc[0] == env.soc)
+        P = pdis - pch
+        for t in range(T):
+            opti.subject_to(df[t + 1] == a * df[t] + b * (dp[t] + P[t]) / p.s_base)
+            opti.subject_to(soc[t + 1] == soc[t] + (lim.eta_c * pch[t] - pdis[t] / lim.eta_d)
+                            * p.dt / lim.energy)
+            opti.subject_to((v[t] ** 2 + X * q[t]) ** 2 + (X * P[t]) ** 2 == vg[t] ** 2 * v[t] ** 2)
+            # the high-voltage root, the one the circuit settles on
+            opti.subject_to(2.0 * v[t] ** 2 >= vg[t] ** 2 - 2.0 * X * q[t])
+            opti.subject_to(P[t] ** 2 + q[t] ** 2 <= ((lim.i_max - 1e-3) * v[t]) ** 2)
+            opti.subject_to(f(ca.vertcat(v[t], P[t] / v[t], q[t] / v[t]))
+                            >= env.region.logit_tau + self.logit_margin)
+            opti.subject_to(s[t] >= df[t + 1] * p.f0)
+            opti.subject_to(s[t] >= -df[t + 1] * p.f0)
+        opti.subject_to(opti.bounded(0.0, pdis, lim.p_max))
+        opti.subject_to(opti.bounded(0.0, pch, lim.p_max))
+        opti.subject_to(opti.bounded(-lim.q_max, q, lim.q_max))
+        # small margins so that float32 actions and solver tolerances stay inside
+        opti.subject_to(opti.bounded(lim.v_min + 0.01, v, lim.v_max - 0.01))
+        opti.subject_to(opti.bounded(lim.soc_min, soc, lim.soc_max))
+        opti.minimize(ca.sum1(s) + 1e-9 * ca.sumsqr(pdis + pch))
+        opti.set_initial(v, vg)
+        opti.set_initial(soc, env.soc)
+        opti.set_initial(pdis, 0.0)
+        opti.set_initial(pch, 0.0)
+        opti.set_initial(q, 0.0)
+        opti.solver("ipopt", {"print_time": False},
+                    {"print_level": 0, "sb": "yes", "max_iter": self.max_iter})
+        try:
+            sol = opti.solve()
+            plan = np.column_stack([sol.value(pdis) - sol.value(pch), sol.value(q)])
+            self.status = "Solve_Succeeded"
+        except RuntimeError:
+            self.status = f"{opti.stats().get('return_status', 'failed')}: zero power executed"
+            plan = np.zeros((T, 2))
+        self.plan = plan
+        self._t = 0
+        self._p_max, self._q_max = lim.p_max, lim.q_max
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The planned action of the current step."""
+        k = min(self._t, len(self.plan) - 1)
+        self._t += 1
+        P, Q = self.plan[k] if len(self.plan) else (0.0, 0.0)
+        return np.clip(np.array([P / self._p_max, Q / self._q_max], dtype=np.float32), -1, 1)
