@@ -36,7 +36,8 @@ class LimitsProjector(Projector):
     This is the paper's "ESS without stability consideration" filter and the
     first stage other filters may reuse. The cvxpy problem is built once with
     parameters (DPP) and solved by Clarabel; a failed solve falls back to the
-    origin (zero power, always in A_op).
+    nearest point of the base class's lattice inside A_op (the origin, zero
+    power, is always one).
 
     Example:
         >>> r = LimitsProjector().project([(3000.0, 3000.0)], 100.0)

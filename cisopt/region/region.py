@@ -133,11 +133,6 @@ class StabilityRegion:
         t = self.tau if tau is None else tau
         return self.logit(ops) >= float(np.log(t / (1.0 - t)))
 
-    @property
-    def n_evals_per_call(self) -> int:
-        """DNN2 evaluations per batched call (one)."""
-        return 1
-
     # ------------------------------------------------------------ torch
     def torch_module(self):
         """A ``torch.nn.Module`` with these weights (float64), ``o -> logit``."""
