@@ -151,15 +151,26 @@ def _label(ops, args, params):
     return LabelResult("dnn2", ops, z >= lt, z - lt, {"probability": p})
 
 
-def _cmd_label(args: argparse.Namespace) -> int:
-    from cisopt.manifest import build_manifest, write_sidecar
-
-    params = _params(args)
+def _points_from_args(args: argparse.Namespace):
+    """``(rows, fields, ops)`` from ``--input`` or ``(None, None, ops)`` from --vd/--id/--iq."""
     single = [args.vd, args.id, args.iq]
     if args.input is None:
         if any(v is None for v in single):
             raise InputFileError("give either --input CSV or all of --vd, --id and --iq")
-        res = _label([single], args, params)
+        return None, None, np.array([single], dtype=float)
+    if any(v is not None for v in single):
+        raise InputFileError("--input cannot be combined with --vd/--id/--iq")
+    return read_operating_points(args.input)
+
+
+def _cmd_label(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest, write_sidecar
+
+    params = _params(args)
+    rows, fields, ops = _points_from_args(args)
+    if rows is None:
+        single = ops[0].tolist()
+        res = _label(ops, args, params)
         cols = res.columns()
         if args.json:
             print(json.dumps({k: _fmt(v[0]) for k, v in cols.items()}))
@@ -177,9 +188,6 @@ def _cmd_label(args: argparse.Namespace) -> int:
                 + ")"
             )
         return 0
-    if any(v is not None for v in single):
-        raise InputFileError("--input cannot be combined with --vd/--id/--iq")
-    rows, fields, ops = read_operating_points(args.input)
     res = _label(ops, args, params)
     cols = res.columns()
     new = [k for k in cols if k not in ("vd", "id", "iq")]
@@ -358,16 +366,7 @@ def _cmd_project(args: argparse.Namespace) -> int:
     params = _params(args)
     region = _load_region(args, params)
     proj = make_projector(args.method, region=region, tau=args.tau)
-    single = [args.vd, args.id, args.iq]
-    if args.input is None:
-        if any(v is None for v in single):
-            raise InputFileError("give either --input CSV or all of --vd, --id and --iq")
-        ops = np.array([single], dtype=float)
-        rows_in = None
-    else:
-        if any(v is not None for v in single):
-            raise InputFileError("--input cannot be combined with --vd/--id/--iq")
-        rows_in, _, ops = read_operating_points(args.input)
+    rows_in, _, ops = _points_from_args(args)
     out_rows = []
     for k in range(ops.shape[0]):
         t0 = time.perf_counter()
@@ -520,7 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--model", help="region model file (default: the shipped one)")
     p.add_argument("--plot", help="PNG file for the (id, iq) slices")
-    p.add_argument("--vd", type=float, nargs="+", default=[111.6, 151.5, 159.4, 171.5],
+    from cisopt.region.plot import PAPER_SLICES
+
+    p.add_argument("--vd", type=float, nargs="+", default=list(PAPER_SLICES),
                    help="slice voltages (V; default: the paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")

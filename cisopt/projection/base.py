@@ -288,35 +288,9 @@ class Projector(ABC):
             raise InvalidOperatingPointError(
                 f"{('P', 'Q')[c]} must be a finite number (row {r}); got {a[r, c]!r}"
             )
-        try:
-            v = np.broadcast_to(np.asarray(vd, dtype=float), (n,)).copy()
-        except ValueError:
-            raise InvalidOperatingPointError(
-                f"vd must be a scalar or have shape ({n},); got shape {np.shape(vd)}"
-            ) from None
         lim = self.limits
-        badv = ~np.isfinite(v) | (v < lim.v_min) | (v > lim.v_max)
-        if badv.any():
-            r = int(np.argmax(badv))
-            raise InvalidOperatingPointError(
-                f"vd must be a finite float in [{lim.v_min:g}, {lim.v_max:g}] V (row {r}); "
-                f"got {v[r]!r}"
-            )
-        s = None
-        if soc is not None:
-            try:
-                s = np.broadcast_to(np.asarray(soc, dtype=float), (n,)).copy()
-            except ValueError:
-                raise InvalidOperatingPointError(
-                    f"soc must be a scalar or have shape ({n},); got shape {np.shape(soc)}"
-                ) from None
-            bads = ~np.isfinite(s) | (s < lim.soc_min) | (s > lim.soc_max)
-            if bads.any():
-                r = int(np.argmax(bads))
-                raise InvalidOperatingPointError(
-                    f"soc must be a finite float in [{lim.soc_min:g}, {lim.soc_max:g}] "
-                    f"(row {r}); got {s[r]!r}"
-                )
+        v = _batch_values("vd", vd, n, lim.v_min, lim.v_max, " V")
+        s = None if soc is None else _batch_values("soc", soc, n, lim.soc_min, lim.soc_max, "")
         return a, v, s
 
     def clip_box(self, actions: np.ndarray) -> np.ndarray:
@@ -550,6 +524,24 @@ class PointwiseProjector(Projector):
     @abstractmethod
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
         """Project one tentative point ``i_u`` (2,) starting from ``x0``."""
+
+
+def _batch_values(name: str, value: object, n: int, lo: float, hi: float,
+                  unit: str) -> np.ndarray:
+    """Broadcast a scalar or ``(n,)`` input; raise naming ``name`` and ``[lo, hi]``."""
+    try:
+        v = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    except ValueError:
+        raise InvalidOperatingPointError(
+            f"{name} must be a scalar or have shape ({n},); got shape {np.shape(value)}"
+        ) from None
+    bad = ~np.isfinite(v) | (v < lo) | (v > hi)
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise InvalidOperatingPointError(
+            f"{name} must be a finite float in [{lo:g}, {hi:g}]{unit} (row {r}); got {v[r]!r}"
+        )
+    return v
 
 
 def _polar_lattice(i_max: float, rings: int = 20, per_ring: int = 48) -> np.ndarray:

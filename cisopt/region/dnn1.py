@@ -31,6 +31,7 @@ eigenlocus sweep make it usable, both measured in the README:
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -189,10 +190,9 @@ def predict_targets(
     """DNN1 outputs ``(n, F, 8)`` for every operating point and frequency."""
     x = _features(np.asarray(ops, float), np.asarray(freqs, float))
     out = np.empty((x.shape[0], 8))
-    net_f = net.float()
+    net_f = copy.deepcopy(net).float()  # float32 for speed, without touching the caller's net
     for s in range(0, x.shape[0], chunk):
         out[s : s + chunk] = net_f(torch.as_tensor(x[s : s + chunk], dtype=torch.float32)).numpy()
-    net.double()
     return out.reshape(len(ops), len(freqs), 8)
 
 
