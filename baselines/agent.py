@@ -1,4 +1,4 @@
-"""Adapter: a trained stable-baselines3 model as a :class:`Controller`."""
+"""Adapter: a trained agent as a :class:`Controller`."""
 
 from __future__ import annotations
 
@@ -13,22 +13,34 @@ __all__ = ["AgentController"]
 
 
 class AgentController(Controller):
-    """Deterministic actions of a trained (Safe-)TD3 model.
+    """Deterministic actions of a trained (Safe-)TD3 agent.
 
     Args:
-        model: A loaded stable-baselines3 model, or the path of its ``.zip``.
+        model: A :class:`~cisopt.agents.Policy`, a loaded stable-baselines3
+            model, or a path: ``policy.npz`` (see :mod:`cisopt.agents.policy`)
+            or an SB3 ``model.zip``.
         name: Name in results tables.
     """
 
     def __init__(self, model: Any, name: str = "agent") -> None:
         if isinstance(model, (str, Path)):
-            from cisopt.agents import SafeTD3
+            path = Path(model)
+            if path.suffix == ".npz":
+                from cisopt.agents.policy import load_policy
 
-            model = SafeTD3.load(str(model), device="cpu")
+                model = load_policy(path)
+            else:
+                from cisopt.agents import SafeTD3
+
+                model = SafeTD3.load(str(path), device="cpu")
         self.model = model
         self.name = name
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The policy's deterministic action."""
+        from cisopt.agents.policy import Policy
+
+        if isinstance(self.model, Policy):
+            return self.model(obs)
         action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
         return np.asarray(action, dtype=np.float32)

@@ -226,7 +226,8 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     manifest = build_manifest(kind="scan", config=scan_config(grid, params, args.impedance))
     res = run_scan(grid, params, impedance_method=args.impedance,
-                   progress=_Progress("impedance"), manifest=manifest)
+                   progress=_Progress("impedance"), manifest=manifest, backend=args.backend,
+                   address=args.address, n_jobs=args.jobs)
     path = save_scan(res, args.output)
     n_st = int(res.stable_eigen.sum())
     agree = float((res.stable_eigen == res.stable_gnc).mean())
@@ -424,7 +425,8 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
     from cisopt.agents import AgentConfig, train_agent
 
     cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
-                      p_only=args.p_only)
+                      p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
+                      learning_rate=args.learning_rate, region_penalty=args.region_penalty)
     t0 = time.perf_counter()
     _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
@@ -435,6 +437,60 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
               f"{np.mean([r['mean_abs_df'] for r in last]):.3f} Hz")
     print(f"wrote {args.output}/model.zip, training_log.csv, manifest.json in "
           f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from cisopt.compare import CompareConfig, compare, with_overrides
+
+    base = CompareConfig.from_toml(args.config) if args.config else CompareConfig()
+    if args.quick:
+        base = with_overrides(base, episodes=2, episode_steps=10)
+    cfg = with_overrides(
+        base, controllers=tuple(args.controllers) if args.controllers else None,
+        episodes=args.episodes, seed=args.seed, backend=args.backend, address=args.address,
+        n_jobs=args.jobs)
+    if args.no_figures:
+        cfg = with_overrides(cfg, figures=False)
+    print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
+          f"{cfg.episode_steps} steps (seeds {cfg.seed}-{cfg.seed + cfg.episodes - 1}), "
+          f"backend {cfg.backend}", file=sys.stderr)
+    t0 = time.perf_counter()
+    res = compare(cfg, progress=_Progress("episodes"))
+    files = res.save(args.output)
+    print(res.table())
+    for name, st in res.controller_status.items():
+        bad = [s for s in st if s != "Solve_Succeeded"]
+        if bad:
+            print(f"note: {name}: {len(bad)} of {len(st)} episodes not solved ({bad[0]})")
+    print(f"wrote {len(files)} files to {args.output}/ (results.csv, summary.csv, "
+          f"summary.json, manifest.json, figures); wall time {time.perf_counter() - t0:.1f} s "
+          f"(episodes {res.wall_time:.1f} s)", file=sys.stderr)
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from cisopt.model.simulate import plot_simulation, simulate
+    from cisopt.model.stability import eigen_stability
+
+    params = _params(args)
+    op = (args.vd, args.id, args.iq)
+    res = simulate(op, args.seconds, params, kick=args.kick, angle_kick=args.angle_kick)
+    eig = eigen_stability([op], params)
+    print(f"(vd, id, iq) = ({args.vd:g} V, {args.id:g} A, {args.iq:g} A): fitted growth rate "
+          f"{res.growth_rate:+.4f} 1/s over {args.seconds:g} s; rightmost eigenvalue real part "
+          f"{-eig.margin[0]:+.4f} 1/s ({eig.critical_hz[0]:.2f} Hz) -> "
+          f"{'STABLE' if eig.stable[0] else 'UNSTABLE'}; peak modulation "
+          f"{res.modulation_peak:.2f} of Vdc/sqrt(3)"
+          + (" (a real converter would saturate)" if res.modulation_peak > 1 else ""))
+    if args.plot:
+        plot_simulation({"simulation": res}, args.plot)
+        from cisopt.manifest import build_manifest, write_sidecar
+
+        write_sidecar(args.plot, build_manifest(kind="simulation", config={
+            "op": op, "seconds": args.seconds, "kick": args.kick, "angle_kick": args.angle_kick,
+            "params": params.to_dict()}))
+        print(f"wrote {args.plot}", file=sys.stderr)
     return 0
 
 
@@ -453,6 +509,50 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"cisopt {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+
+    from cisopt.compare import CONTROLLERS
+    from cisopt.parallel import BACKENDS
+
+    p = sub.add_parser(
+        "compare",
+        help="the benchmark: every controller and safety filter on the same scenarios",
+        description="Run every controller (no ESS, droop, droop + filter, TD3 without a "
+        "stability filter, Safe-TD3 with each projector, the eigenvalue-oracle filter, the "
+        "clairvoyant MPC bound) over the seeded evaluation episodes; print the summary table "
+        "and write results.csv, summary.csv, summary.json, manifest.json and the figures.",
+    )
+    p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), metavar="NAME",
+                   help=f"controllers to run (default: all): {', '.join(CONTROLLERS)}")
+    p.add_argument("--episodes", type=int, help="evaluation episodes (default 20)")
+    p.add_argument("--seed", type=int, help="seed of episode 0 (default 1000)")
+    p.add_argument("--output", default="compare-results",
+                   help="output folder (default ./compare-results)")
+    p.add_argument("--config", help="TOML file with a [compare] table (CompareConfig fields)")
+    p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
+    p.add_argument("--backend", choices=BACKENDS, help="serial (default), joblib or ray")
+    p.add_argument("--address", help="Ray cluster address (default: a local instance)")
+    p.add_argument("--jobs", type=int, help="joblib workers (default: all cores)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser(
+        "simulate",
+        help="nonlinear time-domain response at one operating point (the paper's Fig. 12)",
+        description="Simulate the nonlinear averaged converter-grid model after a small "
+        "current kick at (vd, id, iq): prints the fitted growth rate beside the rightmost "
+        "eigenvalue; --plot draws the three-phase PCC voltage and converter current.",
+    )
+    p.add_argument("--vd", type=float, required=True, help="PCC d-axis voltage (V, peak phase)")
+    p.add_argument("--id", type=float, required=True, help="d-axis current (A)")
+    p.add_argument("--iq", type=float, required=True, help="q-axis current (A)")
+    p.add_argument("--seconds", type=float, default=2.0, help="simulated time (s, default 2)")
+    p.add_argument("--kick", type=float, default=0.0,
+                   help="initial d-axis current kick (A, default 0)")
+    p.add_argument("--angle-kick", type=float, default=0.05,
+                   help="initial PLL angle kick, a grid phase jump (rad, default 0.05)")
+    p.add_argument("--plot", help="PNG file for the waveforms")
+    _add_param_option(p)
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser(
         "label",
@@ -496,6 +596,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "or two voltage injections into the closed system (the paper's "
                    "measurement; equal up to round-off)")
     _add_param_option(p)
+    p.add_argument("--backend", choices=BACKENDS, default="serial",
+                   help="where the chunks of points run: serial (default), joblib, ray")
+    p.add_argument("--address", help="Ray cluster address (default: a local instance)")
+    p.add_argument("--jobs", type=int, default=-1, help="joblib workers (default: all cores)")
     p.set_defaults(func=_cmd_scan)
 
     p = sub.add_parser(
@@ -564,6 +668,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--output", default="agent", help="output folder (default ./agent)")
     p.add_argument("--p-only", action="store_true", help="act on P only (Q = 0)")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount (Table II: 0.99)")
+    p.add_argument("--noise", type=float, default=0.9,
+                   help="initial exploration-noise std (default 0.9, the paper's)")
+    p.add_argument("--learning-rate", type=float, default=1e-4,
+                   help="Adam learning rate (Table II: 1e-4)")
+    p.add_argument("--region-penalty", type=float, default=0.0,
+                   help="weight of the region-aware actor-loss term (default 0: the paper's)")
     p.set_defaults(func=_cmd_train_agent)
 
     p = sub.add_parser("bench", help="benchmarks (bench projection)",

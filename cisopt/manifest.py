@@ -55,7 +55,7 @@ def build_manifest(
     """Manifest: command line, config, seed, package versions, git revision, machine."""
     return {
         "kind": kind,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "command": sys.argv,
         "seed": seed,
         "config": config,

@@ -24,7 +24,10 @@ point (stability filters only: with ``limits`` the guard enforces the
 operating limits alone), or sit so close to the nose of the PV curve that a grid-voltage sag
 of ``vg_margin`` (8 %) before the next step would collapse it, scales it
 towards zero power by bisection on the scale (zero power itself checked).
-The scale is reported as ``info["projection"]["voltage_guard"]``.
+The scale is reported as ``info["projection"]["voltage_guard"]``. The
+guard checks each candidate as the environment will execute it, after the
+float32 round trip of the normalized action, so that a point projected onto
+the boundary cannot slip outside ``S_tau`` by rounding.
 """
 
 from __future__ import annotations
@@ -47,6 +50,10 @@ class SafetyFilter(gym.Wrapper):
         env: An :class:`~cisopt.envs.ess_frequency.ESSFrequencyEnv` (or a
             wrapper of one).
         projector: A :class:`~cisopt.projection.Projector` or a registered name.
+        voltage_guard: Check the post-action operating point (module doc).
+        vg_margin: Grid-voltage sag the post-action point must survive.
+        logit_margin: Logit margin beyond ``logit tau`` the guard demands at the
+            predicted post-action point.
         **options: Options for :func:`~cisopt.projection.make_projector`.
 
     Example:
@@ -59,8 +66,10 @@ class SafetyFilter(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, projector: Projector | str, *,
-                 voltage_guard: bool = True, vg_margin: float = 0.08, **options: Any) -> None:
+                 voltage_guard: bool = True, vg_margin: float = 0.08, logit_margin: float = 1e-4,
+                 **options: Any) -> None:
         super().__init__(env)
+        self.logit_margin = float(logit_margin)
         self.voltage_guard = bool(voltage_guard)
         self.vg_margin = float(vg_margin)
         base = env.unwrapped
@@ -123,7 +132,9 @@ class SafetyFilter(gym.Wrapper):
         if self.projector.guarantee not in (Guarantee.STABILITY, Guarantee.TRUTH):
             return True  # `limits` / `none`: operating limits only, no stability
         op = np.array([[vd, P / vd, Q / vd]])
-        return bool(self.projector.region.logit(op)[0] >= self.projector.logit_tau)
+        # a small logit margin absorbs the round-off of the Thevenin estimate
+        return bool(self.projector.region.logit(op)[0] >= self.projector.logit_tau
+                    + self.logit_margin)
 
     def _guard(self, base: Any, executed: tuple[float, float]) -> float:
         """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible."""
@@ -134,6 +145,8 @@ class SafetyFilter(gym.Wrapper):
         P, Q = executed
 
         def ok(p: float, q: float) -> bool:
+            # checked as executed: after the float32 round trip of the action
+            p, q = base.action_to_power(base.power_to_action(p, q))
             # admissible now, and still solvable if the grid voltage sags by vg_margin
             return self._post_action_ok(base, vg, X, p, q) and (
                 solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is not None)

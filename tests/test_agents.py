@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
@@ -130,3 +131,42 @@ def test_train_save_load_and_seed(tmp_path):
     obs = np.zeros((4, 6), dtype=np.float32)
     assert np.allclose(a.predict(obs, deterministic=True)[0], c.predict(obs, deterministic=True)[0])
     assert isinstance(c.actor.mu[1], th.nn.LayerNorm)
+
+
+def test_exported_policy_matches_sb3_predict(tmp_path):
+    from cisopt.agents import load_policy, save_policy
+    from cisopt.baselines import AgentController
+
+    cfg = AgentConfig(projector="bisection", steps=150, learning_starts=50, hidden=(24, 16),
+                      seed=2)
+    env = make_training_env(cfg)
+    m = build_agent(cfg, env)
+    m.learn(total_timesteps=cfg.steps)
+    path = save_policy(m, tmp_path / "policy.npz", projector="bisection")
+    pol = load_policy(path)
+    obs = np.random.default_rng(0).uniform(-2, 2, (50, 6)).astype(np.float32)
+    expected = m.predict(obs, deterministic=True)[0]
+    assert np.allclose(pol(obs), expected, atol=1e-5)
+    assert pol.projector == "bisection"
+    ctrl = AgentController(path)
+    assert np.allclose(ctrl.act(obs[0]), expected[0], atol=1e-5)
+    # a tampered file is refused
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["W0"] = arrays["W0"] + 1.0
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ValueError, match="SHA-256"):
+        load_policy(tmp_path / "bad.npz")
+
+
+def test_shipped_agents_load_and_act():
+    from cisopt.agents import load_shipped_policy, shipped_agents
+
+    names = shipped_agents()
+    assert {"td3-limits", "safe-td3-bisection"} <= set(names)
+    for name in names:
+        pol = load_shipped_policy(name)
+        a = pol(np.zeros(6, dtype=np.float32))
+        assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
+    with pytest.raises(ValueError, match="no shipped agent"):
+        load_shipped_policy("safe-td3-bisectoin")

@@ -148,6 +148,8 @@ def test_voltage_guard_prevents_collapse_and_instability(name):
         _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
         assert not info["violations"]["voltage_collapse"]
         assert info["truly_stable"]
+        # the point that actually occurs (not only the projected one) is in S_tau
+        assert info["margin_hat"] >= 0.0
         lim = env.projector.limits
         assert lim.v_min <= info["vd_after"] <= lim.v_max
         guarded += info["projection"]["voltage_guard"] < 1.0

@@ -1,6 +1,14 @@
 """Agents: Safe-TD3 (paper Algorithm 2) with prioritized replay."""
 
 from cisopt.agents.per import PrioritizedReplayBuffer, SumTree
+from cisopt.agents.policy import (
+    Policy,
+    agents_dir,
+    load_policy,
+    load_shipped_policy,
+    save_policy,
+    shipped_agents,
+)
 from cisopt.agents.safe_td3 import (
     PAPER_HYPERPARAMETERS,
     DecayingGaussianNoise,
@@ -15,11 +23,17 @@ __all__ = [
     "DecayingGaussianNoise",
     "LayerNormTD3Policy",
     "PAPER_HYPERPARAMETERS",
+    "Policy",
     "PrioritizedReplayBuffer",
     "SafeTD3",
     "SoftUpdateSchedule",
     "SumTree",
+    "agents_dir",
     "build_agent",
+    "load_policy",
+    "load_shipped_policy",
     "make_training_env",
+    "save_policy",
+    "shipped_agents",
     "train_agent",
 ]

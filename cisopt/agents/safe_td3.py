@@ -35,6 +35,7 @@ from cisopt.agents.per import PrioritizedReplayBuffer
 
 __all__ = [
     "SafeTD3",
+    "RegionPenalty",
     "LayerNormTD3Policy",
     "DecayingGaussianNoise",
     "SoftUpdateSchedule",
@@ -145,6 +146,56 @@ class SoftUpdateSchedule(BaseCallback):
         return True
 
 
+class RegionPenalty:
+    """Differentiable penalty keeping the actor's output inside ``S_tau`` and the current limit.
+
+    The critic learns Q only on executed (projected) actions, so its value
+    outside the admissible set is an extrapolation, and the actor's
+    gradient pushes the raw action there: the policy ends up at the action
+    box's corners and the filter decides for it. This penalty (not in the
+    paper; ``weight = 0`` switches it off) adds to the actor loss, per
+    sample, ``weight * [relu(logit_tau + margin - logit(o)) / scale +
+    relu(|S| / vd - i_max)]`` with ``o = (vd, P/vd, Q/vd)`` from the observed
+    vd and the actor's (P, Q), so that the actor learns where the region is.
+
+    Args:
+        region: The :class:`~cisopt.region.StabilityRegion`.
+        limits: The :class:`~cisopt.projection.OperatingLimits`.
+        weight: Penalty weight (0: off).
+        margin: Logit margin inside the boundary.
+        scale: Logit units per unit of penalty.
+        vd_index, vd_offset, vd_scale: where and how the observation holds
+            vd (``vd = offset + scale * obs[index]``).
+        stability: Include the ``S_tau`` term (``False`` for an agent that
+            trains with the operating limits only, the paper's Case 1: it
+            must not learn from the stability region).
+    """
+
+    def __init__(self, region: Any, limits: Any, weight: float = 1.0, margin: float = 2.0,
+                 scale: float = 10.0, vd_index: int = 3, vd_offset: float = 150.0,
+                 vd_scale: float = 50.0, stability: bool = True) -> None:
+        self.stability = bool(stability)
+        self.net = region.torch_module().float()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.logit_tau = float(region.logit_tau)
+        self.p_max, self.q_max, self.i_max = limits.p_max, limits.q_max, limits.i_max
+        self.weight, self.margin, self.scale = float(weight), float(margin), float(scale)
+        self.vd_index, self.vd_offset, self.vd_scale = vd_index, vd_offset, vd_scale
+
+    def __call__(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
+        """Mean penalty of a batch of observations and normalized actions."""
+        vd = (self.vd_offset + self.vd_scale * obs[:, self.vd_index]).clamp(min=50.0)
+        P = action[:, 0] * self.p_max
+        Q = action[:, 1] * self.q_max if action.shape[1] > 1 else th.zeros_like(P)
+        o = th.stack([vd, P / vd, Q / vd], dim=1)
+        pen = th.relu(th.sqrt(P * P + Q * Q + 1e-6) / vd - self.i_max)
+        if self.stability:
+            logit = self.net(o)[..., 0]
+            pen = pen + th.relu(self.logit_tau + self.margin - logit) / self.scale
+        return self.weight * pen.mean()
+
+
 class SafeTD3(TD3):
     """TD3 that learns from executed actions, with prioritized replay.
 
@@ -152,9 +203,19 @@ class SafeTD3(TD3):
     ``policy="LayerNormTD3Policy"`` or the class) and
     ``replay_buffer_class=PrioritizedReplayBuffer`` for the paper's agent;
     with a plain ``ReplayBuffer`` the critic loss is the usual unweighted one.
+    ``region_penalty`` (a :class:`RegionPenalty`, default none) adds the
+    region-aware term to the actor loss.
     """
 
     policy_aliases = {**TD3.policy_aliases, "LayerNormTD3Policy": LayerNormTD3Policy}
+
+    def __init__(self, *args: Any, region_penalty: RegionPenalty | None = None,
+                 **kwargs: Any) -> None:
+        self.region_penalty = region_penalty
+        super().__init__(*args, **kwargs)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "region_penalty"]
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
         """Store the action the safety filter executed instead of the raw one."""
@@ -192,8 +253,10 @@ class SafeTD3(TD3):
                 td = (current[0] - target).detach().cpu().numpy()
                 self.replay_buffer.update_priorities(data.indices, td)
             if self._n_updates % self.policy_delay == 0:
-                actor_loss = -self.critic.q1_forward(
-                    data.observations, self.actor(data.observations)).mean()
+                pi = self.actor(data.observations)
+                actor_loss = -self.critic.q1_forward(data.observations, pi).mean()
+                if self.region_penalty is not None and self.region_penalty.weight > 0:
+                    actor_loss = actor_loss + self.region_penalty(data.observations, pi)
                 actor_losses.append(float(actor_loss.item()))
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()

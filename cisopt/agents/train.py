@@ -18,6 +18,7 @@ from cisopt.agents.safe_td3 import (
     PAPER_HYPERPARAMETERS,
     DecayingGaussianNoise,
     LayerNormTD3Policy,
+    RegionPenalty,
     SafeTD3,
     SoftUpdateSchedule,
 )
@@ -40,6 +41,10 @@ class AgentConfig:
         per_alpha: Prioritization exponent.
         noise_sigma0, noise_sigma_min: Exploration noise std, start and end.
         p_only: Act on P only.
+        gamma: Discount factor (Table II: 0.99).
+        learning_rate: Adam learning rate of actor and critics (Table II: 1e-4).
+        region_penalty: Weight of :class:`~cisopt.agents.safe_td3.RegionPenalty`
+            in the actor loss (0: the paper's loss; not used with ``none``).
     """
 
     projector: str = "bisection"
@@ -52,6 +57,9 @@ class AgentConfig:
     noise_sigma0: float = 0.9
     noise_sigma_min: float = 0.05
     p_only: bool = False
+    gamma: float = PAPER_HYPERPARAMETERS["gamma"]
+    learning_rate: float = PAPER_HYPERPARAMETERS["learning_rate"]
+    region_penalty: float = 0.0
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
@@ -65,6 +73,11 @@ def make_training_env(config: AgentConfig, **env_kwargs: Any):
 def build_agent(config: AgentConfig, env) -> SafeTD3:
     """Safe-TD3 with the paper's hyperparameters and the schedules."""
     dim = int(np.prod(env.action_space.shape))
+    penalty = None
+    if config.region_penalty > 0 and config.projector != "none":
+        base = env.unwrapped
+        penalty = RegionPenalty(base.region, base.limits, weight=config.region_penalty,
+                                stability=config.projector not in ("none", "limits"))
     return SafeTD3(
         LayerNormTD3Policy,
         env,
@@ -79,7 +92,9 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
         seed=config.seed,
         verbose=0,
         device="cpu",
-        **PAPER_HYPERPARAMETERS,
+        region_penalty=penalty,
+        **{**PAPER_HYPERPARAMETERS, "gamma": config.gamma,
+           "learning_rate": config.learning_rate},
     )
 
 
@@ -115,7 +130,13 @@ class EpisodeLogger(BaseCallback):
 
 def train_agent(config: AgentConfig, output: str | Path | None = None, *,
                 progress: Callable[[int, int], None] | None = None) -> tuple[SafeTD3, list[dict]]:
-    """Train, then (with ``output``) save ``model.zip``, ``training_log.csv`` and a manifest."""
+    """Train, then (with ``output``) save the run.
+
+    The output folder receives ``model.zip`` (the whole SB3 model, to resume
+    or fine-tune), ``policy.npz`` (the actor alone, see
+    :mod:`cisopt.agents.policy`), ``training_log.csv`` and ``manifest.json``.
+    """
+    from cisopt.agents.policy import save_policy
     from cisopt.manifest import build_manifest
 
     env = make_training_env(config)
@@ -131,6 +152,7 @@ def train_agent(config: AgentConfig, output: str | Path | None = None, *,
         out = Path(output)
         out.mkdir(parents=True, exist_ok=True)
         model.save(out / "model.zip")
+        save_policy(model, out / "policy.npz", projector=config.projector, config=asdict(config))
         if logger.rows:
             with (out / "training_log.csv").open("w", newline="") as fh:
                 w = csv.DictWriter(fh, fieldnames=list(logger.rows[0]))

@@ -194,6 +194,19 @@ class ScanResult:
 IMPEDANCE_METHODS = ("analytic", "injection")
 
 
+def _scan_chunk(ops: np.ndarray, freqs: np.ndarray, params: VSCParams, impedance_method: str,
+                gnc_labels: bool) -> dict[str, Any]:
+    """Impedance and labels of one chunk of operating points (a backend cell)."""
+    zfun = impedance_analytic if impedance_method == "analytic" else impedance_by_injection
+    model = GridFollowingVSC(params)
+    eig = eigen_stability(ops, model=model)
+    gnc = gnc_full(ops, model=model) if gnc_labels else None
+    return {"Z": zfun(ops, freqs, model=model), "stable": eig.stable, "margin": eig.margin,
+            "critical_hz": eig.critical_hz,
+            "gnc_stable": None if gnc is None else gnc.stable,
+            "gnc_margin": None if gnc is None else gnc.margin}
+
+
 def run_scan(
     grid: ScanGrid,
     params: VSCParams | None = None,
@@ -203,39 +216,56 @@ def run_scan(
     chunk: int = 2000,
     progress: Any = None,
     manifest: dict[str, Any] | None = None,
+    backend: str = "serial",
+    address: str | None = None,
+    n_jobs: int = -1,
 ) -> ScanResult:
     """Scan the impedance and labels over ``grid``.
 
     ``progress`` is an optional callable ``progress(done, total)``;
     ``gnc_labels=False`` skips the full-GNC labels (about 1 ms per point).
+    The points are cut into chunks of ``chunk`` that run on ``backend``
+    (``serial``, ``joblib`` or ``ray`` at ``address``, see
+    :func:`cisopt.parallel.map_cells`); the result does not depend on the
+    backend or the chunk size.
     """
+    from cisopt.parallel import map_cells
+
     if impedance_method not in IMPEDANCE_METHODS:
         raise InvalidParameterError(
             f"impedance_method must be one of {IMPEDANCE_METHODS}; got {impedance_method!r}"
             + did_you_mean(impedance_method, IMPEDANCE_METHODS)
         )
-    zfun = impedance_analytic if impedance_method == "analytic" else impedance_by_injection
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise InvalidParameterError(f"chunk must be an integer >= 1; got {chunk!r}")
     model = GridFollowingVSC(params)
     ops = grid.operating_points()
     f = grid.frequencies()
     n = ops.shape[0]
-    Z = np.empty((n, f.size, 2, 2), dtype=complex)
-    for start in range(0, n, chunk):
-        sl = slice(start, min(n, start + chunk))
-        Z[sl] = zfun(ops[sl], f, model=model)
+    starts = list(range(0, n, chunk))
+    cells = [(ops[s:s + chunk], f, model.params, impedance_method, gnc_labels) for s in starts]
+
+    def tick(k: int, total: int) -> None:
         if progress is not None:
-            progress(sl.stop, n)
-    eig = eigen_stability(ops, model=model)
-    gnc = gnc_full(ops, model=model) if gnc_labels else None
+            progress(min(n, k * chunk), n)
+
+    parts = map_cells(_scan_chunk, cells, backend=backend, address=address, n_jobs=n_jobs,
+                      progress=tick)
+
+    def cat(key: str) -> np.ndarray | None:
+        if parts[0][key] is None:
+            return None
+        return np.concatenate([p[key] for p in parts])
+
     return ScanResult(
         ops=ops,
         freqs=f,
-        Z=Z,
-        stable_eigen=eig.stable,
-        margin_eigen=eig.margin,
-        critical_hz=eig.critical_hz,
-        stable_gnc=None if gnc is None else gnc.stable,
-        margin_gnc=None if gnc is None else gnc.margin,
+        Z=cat("Z"),
+        stable_eigen=cat("stable"),
+        margin_eigen=cat("margin"),
+        critical_hz=cat("critical_hz"),
+        stable_gnc=cat("gnc_stable"),
+        margin_gnc=cat("gnc_margin"),
         params=model.params,
         grid=grid.to_dict(),
         manifest=manifest or {},

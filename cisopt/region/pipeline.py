@@ -34,13 +34,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import time
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.model.params import VSCParams
