@@ -529,7 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default ./compare-results)")
     p.add_argument("--config", help="TOML file with a [compare] table (CompareConfig fields)")
     p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
-    p.add_argument("--backend", choices=BACKENDS, help="serial (default), joblib or ray")
+    p.add_argument("--backend", choices=BACKENDS,
+                   help="serial, joblib (default: one process per core) or ray")
     p.add_argument("--address", help="Ray cluster address (default: a local instance)")
     p.add_argument("--jobs", type=int, help="joblib workers (default: all cores)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")

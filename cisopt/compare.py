@@ -116,7 +116,7 @@ class CompareConfig:
         episodes: Evaluation episodes per controller.
         seed: Seed of episode 0; episode ``k`` uses ``seed + k``.
         episode_steps: Decision steps per episode (the paper's 50).
-        backend: ``serial``, ``joblib`` or ``ray``.
+        backend: ``serial``, ``joblib`` (default: local processes) or ``ray``.
         address: Ray cluster address (``None``: a local instance).
         n_jobs: joblib workers (-1: all cores).
         droop_gain: k_p of the droop controllers (W/Hz).
@@ -129,7 +129,7 @@ class CompareConfig:
     episodes: int = 20
     seed: int = 1000
     episode_steps: int = 50
-    backend: str = "serial"
+    backend: str = "joblib"
     address: str | None = None
     n_jobs: int = -1
     droop_gain: float = 10_000.0

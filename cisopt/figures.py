@@ -83,13 +83,16 @@ def _fig10(result: Any, out: Path, plt) -> Path:
     base = result.config.controllers[0]
     rs = _episode(result, base)
     k = int(np.argmax([abs(r["dp"]) for r in rs])) if rs else 0
+    from cisopt.envs.ess_frequency import FrequencyParams
+
+    dt = FrequencyParams().dt
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for label, name in _pick(result).items():
         tr = result.traces.get(name, [])
         if k < len(tr):
-            x = np.linspace(0.0, 1.0, len(tr[k]))
+            x = np.linspace(0.0, dt, len(tr[k]))
             ax.plot(x, tr[k], lw=1.3, label=label)
-    ax.set_xlabel("time within the decision step (fraction of dt)")
+    ax.set_xlabel("time within the decision step (s)")
     ax.set_ylabel("df (Hz)")
     dp = rs[k]["dp"] if rs else float("nan")
     ax.set_title(f"Within-step frequency response, step {k + 1} of episode 0 "

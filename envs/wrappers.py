@@ -22,7 +22,9 @@ if the projected action would leave the voltage range, collapse, exceed the
 current limit at the new vd, land outside ``S_tau`` at the new operating
 point (stability filters only: with ``limits`` the guard enforces the
 operating limits alone), or sit so close to the nose of the PV curve that a grid-voltage sag
-of ``vg_margin`` (8 %) before the next step would collapse it, scales it
+of ``vg_margin`` (8 %) before the next step would collapse it, or leave the
+voltage range if the grid voltage drifts by ``vg_drift`` (3 %) before the
+next measurement (a measured vd out of range forces zero power), scales it
 towards zero power by bisection on the scale (zero power itself checked).
 The scale is reported as ``info["projection"]["voltage_guard"]``. The
 guard checks each candidate as the environment will execute it, after the
@@ -52,6 +54,9 @@ class SafetyFilter(gym.Wrapper):
         projector: A :class:`~cisopt.projection.Projector` or a registered name.
         voltage_guard: Check the post-action operating point (module doc).
         vg_margin: Grid-voltage sag the post-action point must survive.
+        vg_drift: Grid-voltage drift (relative) over which the post-action
+            vd must stay within ``[v_min, v_max]``, so that the next measured
+            vd is still in range.
         logit_margin: Logit margin beyond ``logit tau`` the guard demands at the
             predicted post-action point.
         **options: Options for :func:`~cisopt.projection.make_projector`.
@@ -66,9 +71,10 @@ class SafetyFilter(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, projector: Projector | str, *,
-                 voltage_guard: bool = True, vg_margin: float = 0.08, logit_margin: float = 1e-4,
-                 **options: Any) -> None:
+                 voltage_guard: bool = True, vg_margin: float = 0.08, vg_drift: float = 0.03,
+                 logit_margin: float = 1e-4, **options: Any) -> None:
         super().__init__(env)
+        self.vg_drift = float(vg_drift)
         self.logit_margin = float(logit_margin)
         self.voltage_guard = bool(voltage_guard)
         self.vg_margin = float(vg_margin)
@@ -148,8 +154,14 @@ class SafetyFilter(gym.Wrapper):
             # checked as executed: after the float32 round trip of the action
             p, q = base.action_to_power(base.power_to_action(p, q))
             # admissible now, and still solvable if the grid voltage sags by vg_margin
-            return self._post_action_ok(base, vg, X, p, q) and (
-                solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is not None)
+            if not (self._post_action_ok(base, vg, X, p, q) and (
+                    solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is not None)):
+                return False
+            # the next measurement stays in range if the grid voltage drifts by vg_drift
+            lim = self.projector.limits
+            hi = solve_pcc_voltage(vg * (1.0 + self.vg_drift), p, q, X)
+            lo = solve_pcc_voltage(vg * (1.0 - self.vg_drift), p, q, X)
+            return (hi is not None and hi <= lim.v_max and lo is not None and lo >= lim.v_min)
 
         if ok(P, Q):
             return 1.0

@@ -13,7 +13,7 @@ from cisopt.compare import CONTROLLERS, TIMING_COLUMNS, CompareConfig, compare
 from cisopt.errors import InvalidParameterError
 
 SMALL = {"controllers": ("no-ess", "droop", "droop+bisection"), "episodes": 2,
-         "episode_steps": 6, "figures": False}
+         "episode_steps": 6, "figures": False, "backend": "serial"}
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_summary_figures_follow_from_the_rows(small_result):
 
 
 def test_joblib_backend_equals_serial_row_for_row(small_result):
-    res = compare(CompareConfig(**SMALL, backend="joblib", n_jobs=2))
+    res = compare(CompareConfig(**{**SMALL, "backend": "joblib", "n_jobs": 2}))
     assert _strip(res.rows) == _strip(small_result.rows)
 
 
@@ -84,7 +84,7 @@ def test_ray_backend_equals_serial_row_for_row(small_result):
     ray = pytest.importorskip("ray", reason="Ray is the [ray] extra")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        res = compare(CompareConfig(**SMALL, backend="ray"))
+        res = compare(CompareConfig(**{**SMALL, "backend": "ray"}))
     finally:
         ray.shutdown()
     assert _strip(res.rows) == _strip(small_result.rows)
@@ -92,7 +92,7 @@ def test_ray_backend_equals_serial_row_for_row(small_result):
 
 def test_agents_and_mpc_run_and_the_filters_hold():
     cfg = CompareConfig(controllers=("td3-limits", "safe-td3-bisection", "mpc"), episodes=1,
-                        episode_steps=8, figures=False)
+                        episode_steps=8, figures=False, backend="serial")
     res = compare(cfg)
     for name in ("safe-td3-bisection",):
         assert res.summary_row(name)["steps_outside_s_tau"] == 0
