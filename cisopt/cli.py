@@ -463,9 +463,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         bad = [s for s in st if s != "Solve_Succeeded"]
         if bad:
             print(f"note: {name}: {len(bad)} of {len(st)} episodes not solved ({bad[0]})")
-    print(f"wrote {len(files)} files to {args.output}/ (results.csv, summary.csv, "
-          f"summary.json, manifest.json, figures); wall time {time.perf_counter() - t0:.1f} s "
-          f"(episodes {res.wall_time:.1f} s)", file=sys.stderr)
+    print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
+          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
+          file=sys.stderr)
     return 0
 
 

@@ -96,13 +96,14 @@ CONTROLLERS: dict[str, ControllerSpec] = {
 DEFAULT_CONTROLLERS: tuple[str, ...] = tuple(CONTROLLERS)
 
 #: Columns that hold wall-clock times (not reproducible across runs).
-TIMING_COLUMNS = ("latency_ms",)
+TIMING_COLUMNS = ("latency_ms", "filter_ms")
 
 _CSV_COLUMNS = (
     "controller", "episode", "seed", "step", "dp", "df", "df_peak", "reward",
     "p_raw", "q_raw", "p", "q", "vd_before", "vd_after", "vg", "id", "iq", "current",
     "soc", "margin_hat", "outside_s", "truly_stable", "true_margin", "status",
-    "projected", "fallback", "distance", "voltage_guard", "latency_ms", "collapse",
+    "projected", "projector_moved", "guard_scaled", "fallback", "distance", "voltage_guard",
+    "latency_ms", "filter_ms", "collapse",
     "violation_soc", "violation_current", "violation_voltage",
 )
 
@@ -264,10 +265,14 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
             "true_margin": float(info["true_margin"]),
             "status": Status(status).name.lower(),
             "projected": bool(status != int(Status.UNCHANGED)),
+            "projector_moved": bool(proj is not None and proj.get("projector_status", status)
+                                    != int(Status.UNCHANGED)),
+            "guard_scaled": bool(proj is not None and proj.get("voltage_guard", 1.0) < 1.0),
             "fallback": bool(status in (int(Status.FALLBACK), int(Status.INFEASIBLE))),
             "distance": float(proj["distance"]) if proj else 0.0,
             "voltage_guard": float(proj.get("voltage_guard", 1.0)) if proj else 1.0,
             "latency_ms": 1e3 * float(proj["wall_time"]) if proj else 0.0,
+            "filter_ms": 1e3 * float(proj.get("filter_time", proj["wall_time"])) if proj else 0.0,
             "collapse": bool(info["violations"]["voltage_collapse"]),
             "violation_soc": bool(info["violations"]["soc"]),
             "violation_current": bool(info["violations"]["current_limit"]),
@@ -298,6 +303,7 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...],
         ep_ret = [sum(r["reward"] for r in v) for v in by_ep.values()]
         proj = [r for r in rs if r["projected"]]
         lat = [r["latency_ms"] for r in rs if r["latency_ms"] > 0]
+        flt = [r["filter_ms"] for r in rs if r["filter_ms"] > 0]
         spec = CONTROLLERS[name]
         out.append({
             "controller": name,
@@ -312,13 +318,19 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...],
             "steps_truly_unstable": int(sum(not r["truly_stable"] for r in rs)),
             "voltage_collapses": int(sum(r["collapse"] for r in rs)),
             "projections": len(proj),
+            "projector_moved": int(sum(r["projector_moved"] for r in rs)),
+            "guard_scaled": int(sum(r["guard_scaled"] for r in rs)),
             "mean_distance_a": float(np.mean([r["distance"] for r in proj])) if proj else 0.0,
             "latency_median_ms": float(np.median(lat)) if lat else 0.0,
             "latency_p95_ms": float(np.percentile(lat, 95)) if lat else 0.0,
+            "filter_median_ms": float(np.median(flt)) if flt else 0.0,
+            "filter_p95_ms": float(np.percentile(flt, 95)) if flt else 0.0,
             "fallbacks": int(sum(r["fallback"] for r in rs)),
             "soc_min": float(min(r["soc"] for r in rs)),
             "soc_max": float(max(r["soc"] for r in rs)),
-            "peak_current_a": float(max(r["current"] for r in rs)),
+            # collapsed steps have no operating point; they are counted in voltage_collapses
+            "peak_current_a": float(max([r["current"] for r in rs
+                                         if math.isfinite(r["current"])] or [0.0])),
         })
     mpc = next((s for s in out if s["controller"] == "mpc"), None)
     for s in out:
@@ -361,17 +373,19 @@ class CompareResult:
     def table(self) -> str:
         """The summary as a Markdown table (what the CLI prints)."""
         head = ("| controller | filter | max \\|df\\| (Hz) | mean \\|df\\| (Hz) | outside "
-                "S_tau | truly unstable | collapses | projections | latency median / p95 "
-                "(ms) | fallbacks | gap to MPC (Hz) |")
-        lines = [head, "|" + "---|" * 11]
+                "S_tau | truly unstable | collapses | changed by projector / by guard | "
+                "projector latency median / p95 (ms) | filter latency median / p95 (ms) | "
+                "fallbacks | gap to MPC (Hz) |")
+        lines = [head, "|" + "---|" * 12]
         for s in self.summary:
             gap = s["gap_to_mpc_hz"]
             lines.append(
                 f"| {s['controller']} | {s['filter']} | {s['max_abs_df_hz']:.4f} | "
                 f"{s['mean_abs_df_hz']:.4f} | {s['steps_outside_s_tau']} | "
                 f"{s['steps_truly_unstable']} | {s['voltage_collapses']} | "
-                f"{s['projections']} | {s['latency_median_ms']:.2f} / "
-                f"{s['latency_p95_ms']:.2f} | {s['fallbacks']} | "
+                f"{s['projector_moved']} / {s['guard_scaled']} | "
+                f"{s['latency_median_ms']:.2f} / {s['latency_p95_ms']:.2f} | "
+                f"{s['filter_median_ms']:.2f} / {s['filter_p95_ms']:.2f} | {s['fallbacks']} | "
                 + ("-" if not math.isfinite(gap) else f"{gap:+.4f}") + " |")
         return "\n".join(lines)
 

@@ -26,7 +26,10 @@ of ``vg_margin`` (8 %) before the next step would collapse it, or leave the
 voltage range if the grid voltage drifts by ``vg_drift`` (3 %) before the
 next measurement (a measured vd out of range forces zero power), scales it
 towards zero power by bisection on the scale (zero power itself checked).
-The scale is reported as ``info["projection"]["voltage_guard"]``. The
+The scale is reported as ``info["projection"]["voltage_guard"]``, the
+projector's own status (before the guard) as ``"projector_status"``, the
+projector's wall time as ``"wall_time"`` and the whole filter's (projector
+and guard) as ``"filter_time"``. The
 guard checks each candidate as the environment will execute it, after the
 float32 round trip of the normalized action, so that a point projected onto
 the boundary cannot slip outside ``S_tau`` by rounding.
@@ -34,6 +37,7 @@ the boundary cannot slip outside ``S_tau`` by rounding.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -91,6 +95,7 @@ class SafetyFilter(gym.Wrapper):
         P, Q = base.action_to_power(action)
         vd, soc = base.measured_vd, base.soc
         lim = self.projector.limits
+        t0 = time.perf_counter()
         if not (lim.v_min <= vd <= lim.v_max):
             proj = {
                 "status": int(Status.INFEASIBLE), "status_name": "infeasible",
@@ -113,6 +118,7 @@ class SafetyFilter(gym.Wrapper):
                 "reason": res.reason[0], "method": self.projector.name,
                 "voltage_guard": 1.0,
             }
+        proj["projector_status"] = proj["status"]
         if self.voltage_guard and proj["status"] != int(Status.INFEASIBLE):
             scale = self._guard(base, executed)
             if scale < 1.0:
@@ -121,6 +127,7 @@ class SafetyFilter(gym.Wrapper):
                 proj["status_name"] = Status(proj["status"]).name.lower()
                 proj["distance"] = float(np.hypot(P - executed[0], Q - executed[1]) / vd)
             proj["voltage_guard"] = scale
+        proj["filter_time"] = time.perf_counter() - t0
         applied = base.power_to_action(*executed)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info["projection"] = proj
