@@ -13,7 +13,7 @@ from typing import Any
 
 from cisopt.errors import InvalidParameterError, did_you_mean
 
-__all__ = ["BACKENDS", "map_cells", "check_backend"]
+__all__ = ["BACKENDS", "map_cells", "check_backend", "init_ray"]
 
 #: Names accepted by ``--backend``.
 BACKENDS = ("serial", "joblib", "ray")
@@ -32,6 +32,31 @@ def check_backend(backend: str) -> str:
             raise InvalidParameterError(
                 "backend 'ray' needs Ray: pip install \"cisopt[ray]\"") from exc
     return backend
+
+
+def init_ray(address: str | None = None, **kwargs: Any) -> None:
+    """``ray.init`` from a neutral working directory.
+
+    Ray puts the driver's working directory first on its workers'
+    ``sys.path``. Started from a cisopt source checkout, the workers would
+    then import the checkout's ``cisopt/`` - which lacks ``cisopt.envs`` and
+    ``cisopt.baselines``, mapped in only at installation - instead of the
+    installed package. Initializing from a temporary directory avoids that;
+    call this (or ``ray.init`` outside a checkout) when you start Ray yourself.
+    """
+    import os
+    import tempfile
+
+    import ray
+
+    cwd = os.getcwd()
+    # an empty directory that outlives the call: the workers keep it as their cwd
+    os.chdir(tempfile.mkdtemp(prefix="cisopt-ray-"))
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 ignore_reinit_error=True, **kwargs)
+    finally:
+        os.chdir(cwd)
 
 
 def map_cells(
@@ -77,8 +102,7 @@ def map_cells(
     import ray
 
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 ignore_reinit_error=True)
+        init_ray(address)
     remote = ray.remote(fn)
     refs = [remote.remote(*cell) for cell in cells]
     index = {ref: k for k, ref in enumerate(refs)}

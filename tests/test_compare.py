@@ -82,7 +82,9 @@ def test_joblib_backend_equals_serial_row_for_row(small_result):
 
 def test_ray_backend_equals_serial_row_for_row(small_result):
     ray = pytest.importorskip("ray", reason="Ray is the [ray] extra")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    from cisopt.parallel import init_ray
+
+    init_ray(num_cpus=2)
     try:
         res = compare(CompareConfig(**{**SMALL, "backend": "ray"}))
     finally:
@@ -186,7 +188,9 @@ def test_scan_on_every_backend_equals_serial():
     big = run_scan(grid, chunk=2000)  # the chunk size does not change the result
     other = [run_scan(grid, chunk=5, backend="joblib", n_jobs=2)]
     ray = pytest.importorskip("ray", reason="Ray is the [ray] extra")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    from cisopt.parallel import init_ray
+
+    init_ray(num_cpus=2)
     try:
         other.append(run_scan(grid, chunk=5, backend="ray"))
     finally:
