@@ -449,12 +449,7 @@ def compare(config: CompareConfig | None = None, *,
 
     config = config or CompareConfig()
     check_backend(config.backend)
-    for name in config.controllers:  # fail before any work if an agent is missing
-        spec = CONTROLLERS[name]
-        if spec.agent and spec.agent not in config.agents:
-            from cisopt.agents.policy import load_shipped_policy
-
-            load_shipped_policy(spec.agent)
+    _check_agents(config)  # fail before any work if an agent is missing or does not fit
     cfg = config.to_dict()
     cells = [(cfg, name, k) for name in config.controllers for k in range(config.episodes)]
     t0 = time.perf_counter()
@@ -474,6 +469,23 @@ def compare(config: CompareConfig | None = None, *,
     manifest["wall_time_s"] = wall
     manifest["agents"] = _agent_provenance(config)
     return CompareResult(config, rows, summary, traces, status, wall, manifest)
+
+
+def _check_agents(config: CompareConfig) -> None:
+    """Every agent controller's policy loads and fits the environment's spaces."""
+    from cisopt.agents.policy import load_policy, load_shipped_policy
+
+    for name in config.controllers:
+        spec = CONTROLLERS[name]
+        if not spec.agent:
+            continue
+        path = config.agents.get(spec.agent)
+        pol = load_policy(path) if path else load_shipped_policy(spec.agent)
+        if (pol.obs_dim, pol.action_dim) != (6, 2):
+            raise InvalidParameterError(
+                f"agents: {spec.agent} ({path or 'shipped'}) maps {pol.obs_dim} observations "
+                f"to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a --p-only "
+                "policy does not fit)")
 
 
 def _agent_provenance(config: CompareConfig) -> dict[str, Any]:

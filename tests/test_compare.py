@@ -139,6 +139,18 @@ def test_missing_agent_file_fails_before_running(tmp_path):
         compare(cfg)
 
 
+def test_a_policy_that_does_not_fit_is_refused(tmp_path):
+    from cisopt.agents import AgentConfig, build_agent, make_training_env, save_policy
+
+    cfg = AgentConfig(projector="bisection", steps=10, learning_starts=5, hidden=(8,),
+                      p_only=True)
+    m = build_agent(cfg, make_training_env(cfg))
+    path = save_policy(m, tmp_path / "p.npz", projector="bisection")
+    with pytest.raises(InvalidParameterError, match="6 -> 2"):
+        compare(CompareConfig(controllers=("safe-td3-bisection",), episodes=1, episode_steps=2,
+                              agents={"safe-td3-bisection": str(path)}))
+
+
 def test_every_controller_is_buildable():
     from cisopt.agents import shipped_agents
 
