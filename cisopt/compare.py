@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.manifest import json_default
 from cisopt.parallel import BACKENDS, check_backend, map_cells
 
 __all__ = [
@@ -410,7 +411,7 @@ class CompareResult:
         p.write_text(json.dumps({"summary": self.summary,
                                  "controller_status": self.controller_status,
                                  "wall_time_s": self.wall_time}, indent=2,
-                                default=_json_default) + "\n")
+                                default=json_default) + "\n")
         written.append(p)
         if self.config.figures if figures is None else figures:
             from cisopt.figures import compare_figures
@@ -419,19 +420,9 @@ class CompareResult:
         manifest = dict(self.manifest)
         manifest["files"] = [x.name for x in written]
         p = out / "manifest.json"
-        p.write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n")
+        p.write_text(json.dumps(manifest, indent=2, default=json_default) + "\n")
         written.append(p)
         return written
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def compare(config: CompareConfig | None = None, *,

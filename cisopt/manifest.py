@@ -11,7 +11,8 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-__all__ = ["build_manifest", "git_revision", "write_sidecar", "sidecar_path"]
+__all__ = ["build_manifest", "git_revision", "write_sidecar", "sidecar_path", "json_default",
+           "sha256_arrays"]
 
 _PACKAGES = ("cisopt", "numpy", "scipy", "control", "torch", "casadi", "osqp", "cvxpy",
              "gymnasium", "stable-baselines3")
@@ -78,18 +79,31 @@ def sidecar_path(path: str | Path) -> Path:
 def write_sidecar(path: str | Path, manifest: dict[str, Any]) -> Path:
     """Write ``manifest`` next to ``path`` and return the sidecar's path."""
     side = sidecar_path(path)
-    side.write_text(json.dumps(manifest, indent=2, default=_json_default) + "\n")
+    side.write_text(json.dumps(manifest, indent=2, default=json_default) + "\n")
     return side
 
 
-def _json_default(obj: Any) -> Any:
-    try:
-        import numpy as np
+def json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)`` for numpy scalars and arrays, tuples and paths."""
+    import numpy as np
 
-        if isinstance(obj, np.generic):
-            return obj.item()
-        if isinstance(obj, np.ndarray):
-            return obj.tolist()
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (np.ndarray, tuple)):
+        return list(obj) if isinstance(obj, tuple) else obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def sha256_arrays(arrays: dict[str, Any]) -> str:
+    """SHA-256 over named arrays (names sorted; each name, then the array's bytes)."""
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        h.update(key.encode())
+        h.update(np.ascontiguousarray(arrays[key]).tobytes())
+    return h.hexdigest()

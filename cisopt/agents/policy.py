@@ -16,7 +16,6 @@ The package ships one policy per training setup under
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.manifest import sha256_arrays
 
 __all__ = ["Policy", "save_policy", "load_policy", "shipped_agents", "load_shipped_policy",
            "agents_dir", "SCHEMA"]
@@ -99,14 +99,6 @@ def _actor_layers(model: Any) -> list[tuple[np.ndarray, ...]]:
     return layers
 
 
-def _digest(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for key in sorted(arrays):
-        h.update(key.encode())
-        h.update(np.ascontiguousarray(arrays[key]).tobytes())
-    return h.hexdigest()
-
-
 def save_policy(model: Any, path: str | Path, *, projector: str,
                 config: dict[str, Any] | None = None) -> Path:
     """Write the actor of a trained Safe-TD3 ``model`` to ``path`` (``.npz``)."""
@@ -117,7 +109,7 @@ def save_policy(model: Any, path: str | Path, *, projector: str,
             arrays[f"{name}{i}"] = np.asarray(a, dtype=np.float32)
     meta = {"schema": SCHEMA, "n_layers": len(layers), "projector": projector,
             "obs_dim": int(layers[0][0].shape[1]), "action_dim": int(layers[-1][0].shape[0]),
-            "config": config or {}, "sha256": _digest(arrays)}
+            "config": config or {}, "sha256": sha256_arrays(arrays)}
     path = Path(path)
     np.savez_compressed(path, header=np.array(json.dumps(meta, default=str)), **arrays)
     return path
@@ -133,7 +125,7 @@ def load_policy(path: str | Path) -> Policy:
         arrays = {k: z[k] for k in z.files if k != "header"}
     if meta.get("schema") != SCHEMA:
         raise ValueError(f"{path}: schema {meta.get('schema')!r}, expected {SCHEMA!r}")
-    if _digest(arrays) != meta.get("sha256"):
+    if sha256_arrays(arrays) != meta.get("sha256"):
         raise ValueError(f"{path}: weights do not match their SHA-256 (file corrupted)")
     n = int(meta["n_layers"])
     layers = []

@@ -17,7 +17,6 @@ a hash of the training data and the metrics (:meth:`save`, :meth:`load`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError
+from cisopt.manifest import json_default, sha256_arrays
 from cisopt.model.params import VSCParams
 from cisopt.model.vsc import as_operating_points
 
@@ -199,9 +199,9 @@ class StabilityRegion:
             "params": self.params.to_dict(),
             "metadata": self.metadata,
         }
-        meta["weights_sha256"] = _hash_arrays(arrays)
+        meta["weights_sha256"] = sha256_arrays(arrays)
         with path.open("wb") as fh:
-            np.savez(fh, meta=np.array(json.dumps(meta, default=_json_default)), **arrays)
+            np.savez(fh, meta=np.array(json.dumps(meta, default=json_default)), **arrays)
         return path
 
     @classmethod
@@ -229,7 +229,7 @@ class StabilityRegion:
                 f"region model {str(path)!r} has schema {meta.get('schema')!r}; "
                 f"this cisopt reads {REGION_SCHEMA!r} (retrain with `cisopt train-region`)"
             )
-        if meta.get("weights_sha256") != _hash_arrays(arrays):
+        if meta.get("weights_sha256") != sha256_arrays(arrays):
             raise RegionFileError(
                 f"region model {str(path)!r} is corrupted: its weights do not match "
                 "their recorded SHA-256"
@@ -266,19 +266,3 @@ def load_default_region(params: VSCParams | None = None) -> StabilityRegion:
     return StabilityRegion.load(default_region_path(), params)
 
 
-def _hash_arrays(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        h.update(k.encode())
-        h.update(np.ascontiguousarray(arrays[k]).tobytes())
-    return h.hexdigest()
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, tuple):
-        return list(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
