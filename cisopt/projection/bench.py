@@ -43,6 +43,7 @@ class BenchRow:
     truly_stable: float
     ratio_median: float
     ratio_max: float
+    not_nearest: float
     n_projected: int
     latency_median_us: float
     latency_p95_us: float
@@ -129,6 +130,7 @@ def bench_projection(
             truly_stable=float(truth.mean()),
             ratio_median=float(np.median(ratio)),
             ratio_max=float(np.max(ratio)),
+            not_nearest=float(np.mean(ratio > 1.01)) if need.any() else float("nan"),
             n_projected=int(need.sum()),
             latency_median_us=float(np.median(lat[need]) * 1e6) if need.any() else 0.0,
             latency_p95_us=float(np.percentile(lat[need], 95) * 1e6) if need.any() else 0.0,
@@ -147,17 +149,19 @@ def bench_projection(
 
 def format_table(rows: list[BenchRow]) -> str:
     """Markdown table of the benchmark rows."""
-    head = ("| method | n | in S∩A_op | truly stable | ratio median | ratio max | latency of "
+    head = ("| method | n | in S∩A_op | truly stable | ratio median | ratio max | not nearest "
+            "(ratio > 1.01) | latency of "
             "projected actions, median / p95 / p99 (µs) | latency, all actions, median (µs) | "
             "batched (µs/action) | evals/action | fallbacks |")
-    sep = "|" + "---|" * 11
+    sep = "|" + "---|" * 12
     lines = [head, sep]
     for r in rows:
         ratio_med = "—" if np.isnan(r.ratio_median) else f"{r.ratio_median:.4f}"
         ratio_max = "—" if np.isnan(r.ratio_max) else f"{r.ratio_max:.3f}"
+        nn = "—" if np.isnan(r.ratio_median) else f"{100 * r.not_nearest:.2f} %"
         lines.append(
             f"| {r.method} | {r.n} | {100 * r.in_safe_set:.2f} % | {100 * r.truly_stable:.2f} % | "
-            f"{ratio_med} | {ratio_max} | {r.latency_median_us:.0f} / {r.latency_p95_us:.0f} / "
+            f"{ratio_med} | {ratio_max} | {nn} | {r.latency_median_us:.0f} / {r.latency_p95_us:.0f} / "
             f"{r.latency_p99_us:.0f} | {r.latency_all_median_us:.0f} | "
             f"{r.batched_us_per_action:.1f} | {r.evals_per_action:.1f} | "
             f"{r.fallbacks} |"
