@@ -161,7 +161,8 @@ def format_table(rows: list[BenchRow]) -> str:
         nn = "—" if np.isnan(r.ratio_median) else f"{100 * r.not_nearest:.2f} %"
         lines.append(
             f"| {r.method} | {r.n} | {100 * r.in_safe_set:.2f} % | {100 * r.truly_stable:.2f} % | "
-            f"{ratio_med} | {ratio_max} | {nn} | {r.latency_median_us:.0f} / {r.latency_p95_us:.0f} / "
+            f"{ratio_med} | {ratio_max} | {nn} | {r.latency_median_us:.0f} / "
+            f"{r.latency_p95_us:.0f} / "
             f"{r.latency_p99_us:.0f} | {r.latency_all_median_us:.0f} | "
             f"{r.batched_us_per_action:.1f} | {r.evals_per_action:.1f} | "
             f"{r.fallbacks} |"
