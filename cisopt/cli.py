@@ -407,7 +407,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = bench_projection(n=args.n, seed=args.seed, methods=tuple(args.methods),
                             oracle_n=args.oracle_n, region=region,
-                            progress=_Progress("methods"))
+                            progress=_Progress("methods"), multistart=args.multistart)
     print(format_table(rows))
     print(f"\n{args.n} tentative actions over the action box, vd in [100, 200] V, seed "
           f"{args.seed}; the oracle on the first {min(args.n, args.oracle_n)}; "
@@ -417,7 +417,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         out.write_text(json.dumps(rows_to_dicts(rows), indent=2) + "\n")
         write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
             "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
-            "params": params.to_dict()}))
+            "multistart": args.multistart, "params": params.to_dict()}))
     return 0
 
 
@@ -694,6 +694,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=PROJECTORS)
     b.add_argument("--oracle-n", type=int, default=200,
                    help="actions for the slow oracle (default 200)")
+    b.add_argument("--multistart", action="store_true",
+                   help="add nlp and qp rows with a second start from the bisection answer")
     b.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")
     b.add_argument("--model", help="region model file (default: the shipped one)")
     _add_param_option(b)

@@ -123,3 +123,21 @@ def test_vd_and_soc_shapes_are_checked(projectors):
         p.project(np.zeros((2, 2)), [150.0, 150.0, 150.0])
     with pytest.raises(InvalidOperatingPointError, match=r"soc must be a scalar"):
         p.project(np.zeros((2, 2)), 150.0, soc=[0.5, 0.5, 0.5])
+
+
+@pytest.mark.parametrize("name", ["nlp", "qp"])
+def test_multistart_passes_conformance_and_is_never_farther(name, projectors):
+    ms = make_projector(name, multistart=True)
+    check_projector(ms, n=40, seed=2, max_factor=1.02, median_factor=1.001)
+    rng = np.random.default_rng(7)
+    lim = ms.limits
+    actions = rng.uniform(-1, 1, (150, 2)) * [lim.p_max, lim.q_max]
+    vd = rng.uniform(100, 200, 150)
+    single = projectors[name].project(actions, vd)
+    multi = ms.project(actions, vd)
+    bis = projectors["bisection"].project(actions, vd)
+    ok = (single.status <= Status.PROJECTED) & (multi.status <= Status.PROJECTED) & (
+        bis.status <= Status.PROJECTED)
+    # the nearest of the candidates: never farther than either start alone
+    assert np.all(multi.distance[ok] <= single.distance[ok] + 1e-6)
+    assert np.all(multi.distance[ok] <= bis.distance[ok] + 1e-6)

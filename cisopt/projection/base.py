@@ -480,6 +480,10 @@ class PointwiseProjector(Projector):
 
     #: Start where the segment to the origin crosses the DNN2 boundary.
     seed_on_segment: bool = True
+    #: Local-minimum handling: also solve from the bisection projector's
+    #: answer and return the nearest admissible of the candidates (the two
+    #: local solutions and the bisection point itself).
+    multistart: bool = False
 
     def start_point(self, i_u: np.ndarray, bk: Bounds) -> tuple[np.ndarray, int]:
         """Start point ``(x0, evaluations)`` for one tentative point.
@@ -519,7 +523,41 @@ class PointwiseProjector(Projector):
             evals[k] += e0 + sol.evals
             iters[k] = sol.iterations
             reason[k] = sol.reason
+            if self.multistart:
+                out[k], ok[k], e, it = self._multistart(i_u[k], bk, sol)
+                evals[k] += e
+                iters[k] += it
+                if ok[k]:
+                    reason[k] = ""
         return HookResult(out, ok, evals, iters, reason)
+
+    def _multistart(self, i_u: np.ndarray, bk: Bounds,
+                    first: PointSolution) -> tuple[np.ndarray, bool, int, int]:
+        """Second start from the bisection answer; the nearest admissible candidate wins."""
+        if getattr(self, "_seed_projector", None) is None:
+            from cisopt.projection.bisection import BisectionProjector
+
+            self._seed_projector = BisectionProjector(self.region, self.limits, tau=self.tau)
+        seed = self._seed_projector._project(i_u[None], bk)
+        evals, iters = int(seed.evals[0]), 0
+        cands = [first.i] if first.ok else []
+        if seed.ok[0]:
+            x_b = seed.i[0]
+            cands.append(x_b)
+            sol = self._solve_point(i_u, x_b, bk)
+            evals += sol.evals
+            iters += sol.iterations
+            if sol.ok:
+                cands.append(sol.i)
+        if not cands:
+            return first.i, False, evals, iters
+        c = np.asarray(cands)
+        adm = bk.contains(c) & (self.logit(np.full(len(c), bk.vd[0]), c) >= 0.0)
+        evals += 1
+        if not adm.any():
+            return first.i, first.ok, evals, iters
+        d = np.where(adm, np.hypot(*(c - i_u).T), np.inf)
+        return c[int(np.argmin(d))], True, evals, iters
 
     @abstractmethod
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:

@@ -83,9 +83,19 @@ def bench_projection(
     oracle_n: int = 200,
     region: StabilityRegion | None = None,
     progress=None,
+    multistart: bool = False,
 ) -> list[BenchRow]:
-    """Run the benchmark; returns one row per method."""
+    """Run the benchmark; returns one row per method.
+
+    ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the
+    bisection answer (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`).
+    """
     projs = {m: make_projector(m, **({"region": region} if region else {})) for m in methods}
+    if multistart:
+        for m in ("nlp", "qp"):
+            if m in methods:
+                projs[f"{m} (multi-start)"] = make_projector(
+                    m, multistart=True, **({"region": region} if region else {}))
     any_p = next(iter(projs.values()))
     lim = any_p.limits
     rng = np.random.default_rng(seed)

@@ -45,8 +45,9 @@ class NLPProjector(PointwiseProjector):
     name = "nlp"
 
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
-                 **kwargs) -> None:
+                 multistart: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.multistart = bool(multistart)
         import casadi as ca
 
         f = self.region.to_casadi()

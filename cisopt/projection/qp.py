@@ -58,8 +58,9 @@ class QPProjector(PointwiseProjector):
 
     def __init__(self, *args, max_sqp: int = 30, delta: float = 1e-4,
                  tol: float = 1e-6, trust_radius: float = 2.0, seed_on_segment: bool = True,
-                 **kwargs) -> None:
+                 multistart: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.multistart = bool(multistart)
         import osqp
 
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)
