@@ -10,15 +10,9 @@ their ratio to the serial run.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
-from cisopt.compare import TIMING_COLUMNS, CompareConfig, compare
-
-
-def _strip(rows):
-    return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
-             for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+from cisopt.compare import CompareConfig, comparable_rows, compare
 
 
 def main() -> None:
@@ -36,7 +30,7 @@ def main() -> None:
         t0 = time.perf_counter()
         res = compare(cfg)
         wall = time.perf_counter() - t0
-        rows = _strip(res.rows)
+        rows = comparable_rows(res.rows)
         if ref is None:
             ref, t_ref = rows, wall
         print(f"| {b} | {wall:.1f} | {wall / t_ref:.2f} | {rows == ref} |")

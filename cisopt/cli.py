@@ -441,11 +441,11 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from cisopt.compare import CompareConfig, compare, with_overrides
+    from cisopt.compare import QUICK, CompareConfig, compare, with_overrides
 
     base = CompareConfig.from_toml(args.config) if args.config else CompareConfig()
     if args.quick:
-        base = with_overrides(base, episodes=2, episode_steps=10)
+        base = with_overrides(base, **QUICK)
     cfg = with_overrides(
         base, controllers=tuple(args.controllers) if args.controllers else None,
         episodes=args.episodes, seed=args.seed, backend=args.backend, address=args.address,

@@ -62,6 +62,9 @@ __all__ = [
     "run_cell",
     "summarize",
     "TIMING_COLUMNS",
+    "QUICK",
+    "comparable_rows",
+    "policy_path",
 ]
 
 
@@ -95,6 +98,9 @@ CONTROLLERS: dict[str, ControllerSpec] = {
 }
 
 DEFAULT_CONTROLLERS: tuple[str, ...] = tuple(CONTROLLERS)
+
+#: What ``--quick`` / :meth:`CompareConfig.quick` change: 2 episodes of 10 steps.
+QUICK: dict[str, int] = {"episodes": 2, "episode_steps": 10}
 
 #: Columns that hold wall-clock times (not reproducible across runs).
 TIMING_COLUMNS = ("latency_ms", "filter_ms")
@@ -176,7 +182,7 @@ class CompareConfig:
     @classmethod
     def quick(cls, **overrides: Any) -> CompareConfig:
         """A small run for CI and notebooks: 2 episodes of 10 steps, every controller."""
-        return cls(**{"episodes": 2, "episode_steps": 10, **overrides})
+        return cls(**{**QUICK, **overrides})
 
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> CompareConfig:
@@ -205,8 +211,11 @@ class CompareConfig:
 
 
 # ------------------------------------------------------------------ cells
-def _policy_path(agent: str, agents: dict[str, str]) -> str | None:
-    return agents.get(agent)
+def policy_path(agent: str, agents: dict[str, str]) -> Path:
+    """The policy file of an agent: its ``[compare.agents]`` override, else the shipped one."""
+    from cisopt.agents.policy import agents_dir
+
+    return Path(agents[agent]) if agent in agents else agents_dir() / agent / "policy.npz"
 
 
 def _make_controller(name: str, cfg: dict[str, Any]):
@@ -219,10 +228,7 @@ def _make_controller(name: str, cfg: dict[str, Any]):
         return Droop(k_p=cfg["droop_gain"], k_q=0.0)
     if spec.kind == "mpc":
         return ClairvoyantMPC(max_iter=cfg["mpc_max_iter"])
-    from cisopt.agents.policy import load_shipped_policy
-
-    path = _policy_path(spec.agent, cfg["agents"])
-    return AgentController(path if path else load_shipped_policy(spec.agent), name)
+    return AgentController(policy_path(spec.agent, cfg["agents"]), name)
 
 
 def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, Any]:
@@ -287,9 +293,20 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
     return {"rows": rows, "traces": traces, "controller_status": status}
 
 
+def comparable_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows without the wall-clock columns, NaN (a collapsed step) as ``"nan"``.
+
+    Two runs of the same configuration give equal ``comparable_rows`` on
+    every backend.
+    """
+    def norm(v: Any) -> Any:
+        return "nan" if isinstance(v, float) and math.isnan(v) else v
+
+    return [{k: norm(v) for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
 # ---------------------------------------------------------------- summary
-def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...],
-              episodes: int) -> list[dict[str, Any]]:
+def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...]) -> list[dict[str, Any]]:
     """Per-controller figures (see the README's column list)."""
     out = []
     for name in controllers:
@@ -440,7 +457,7 @@ def compare(config: CompareConfig | None = None, *,
 
     config = config or CompareConfig()
     check_backend(config.backend)
-    _check_agents(config)  # fail before any work if an agent is missing or does not fit
+    agents = _agent_policies(config)
     cfg = config.to_dict()
     cells = [(cfg, name, k) for name in config.controllers for k in range(config.episodes)]
     t0 = time.perf_counter()
@@ -454,44 +471,37 @@ def compare(config: CompareConfig | None = None, *,
             traces[name] = res["traces"]
         if res["controller_status"] is not None:
             status.setdefault(name, []).append(res["controller_status"])
-    summary = summarize(rows, config.controllers, config.episodes)
+    summary = summarize(rows, config.controllers)
     manifest = build_manifest(kind="compare", config=cfg, seed=config.seed)
     manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
     manifest["wall_time_s"] = wall
-    manifest["agents"] = _agent_provenance(config)
+    manifest["agents"] = agents
     return CompareResult(config, rows, summary, traces, status, wall, manifest)
 
 
-def _check_agents(config: CompareConfig) -> None:
-    """Every agent controller's policy loads and fits the environment's spaces."""
+def _agent_policies(config: CompareConfig) -> dict[str, Any]:
+    """Load every agent controller's policy once: check it fits, return its provenance.
+
+    Fails before any episode runs if a policy is missing or does not map the
+    environment's 6 observations to (P, Q).
+    """
     from cisopt.agents.policy import load_policy, load_shipped_policy
-
-    for name in config.controllers:
-        spec = CONTROLLERS[name]
-        if not spec.agent:
-            continue
-        path = config.agents.get(spec.agent)
-        pol = load_policy(path) if path else load_shipped_policy(spec.agent)
-        if (pol.obs_dim, pol.action_dim) != (6, 2):
-            raise InvalidParameterError(
-                f"agents: {spec.agent} ({path or 'shipped'}) maps {pol.obs_dim} observations "
-                f"to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a --p-only "
-                "policy does not fit)")
-
-
-def _agent_provenance(config: CompareConfig) -> dict[str, Any]:
-    """Which policy file (and its SHA-256) each agent controller used."""
-    from cisopt.agents.policy import agents_dir, load_policy
 
     out = {}
     for name in config.controllers:
         spec = CONTROLLERS[name]
         if not spec.agent:
             continue
-        path = Path(config.agents.get(spec.agent) or agents_dir() / spec.agent / "policy.npz")
-        meta = load_policy(path).meta
-        out[name] = {"policy": str(path), "sha256": meta.get("sha256"),
-                     "trained_behind": meta.get("projector"), "run_behind": spec.projector}
+        path = policy_path(spec.agent, config.agents)
+        own = spec.agent in config.agents
+        pol = load_policy(path) if own else load_shipped_policy(spec.agent)
+        if (pol.obs_dim, pol.action_dim) != (6, 2):
+            raise InvalidParameterError(
+                f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
+                f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a "
+                "--p-only policy does not fit)")
+        out[name] = {"policy": str(path), "sha256": pol.meta.get("sha256"),
+                     "trained_behind": pol.projector, "run_behind": spec.projector}
     return out
 
 

@@ -242,8 +242,7 @@ def _fig12(region, out: Path, seconds: float = 2.0) -> Path:
 
 def compare_figures(result: Any, out: str | Path) -> list[Path]:
     """Write the figures of a comparison run to ``out``; return their paths."""
-    from cisopt.agents.policy import agents_dir
-    from cisopt.compare import CONTROLLERS
+    from cisopt.compare import CONTROLLERS, policy_path
     from cisopt.region.region import load_default_region
 
     plt = _plt()
@@ -257,11 +256,9 @@ def compare_figures(result: Any, out: str | Path) -> list[Path]:
     logs = {}
     for name in result.config.controllers:
         spec = CONTROLLERS[name]
-        if spec.agent and spec.agent not in result.config.agents:
-            logs.setdefault(spec.agent, agents_dir() / spec.agent / "training_log.csv")
-        elif spec.agent:
-            logs.setdefault(spec.agent,
-                            Path(result.config.agents[spec.agent]).parent / "training_log.csv")
+        if spec.agent:
+            path = policy_path(spec.agent, result.config.agents)
+            logs.setdefault(spec.agent, path.parent / "training_log.csv")
     p = plot_training_curves(logs, out / "fig08_training_curves.png")
     if p is not None:
         paths.append(p)

@@ -135,7 +135,7 @@ class SafetyFilter(gym.Wrapper):
         info["action_applied"] = applied
         return obs, reward, terminated, truncated, info
 
-    def _post_action_ok(self, base: Any, vg: float, X: float, P: float, Q: float) -> bool:
+    def _post_action_ok(self, vg: float, X: float, P: float, Q: float) -> bool:
         lim = self.projector.limits
         vd = solve_pcc_voltage(vg, P, Q, X)
         if vd is None or not (lim.v_min <= vd <= lim.v_max):
@@ -157,18 +157,21 @@ class SafetyFilter(gym.Wrapper):
         vg = float(np.hypot(vd + X * q_prev / vd, X * p_prev / vd))
         P, Q = executed
 
+        lim = self.projector.limits
+
         def ok(p: float, q: float) -> bool:
             # checked as executed: after the float32 round trip of the action
             p, q = base.action_to_power(base.power_to_action(p, q))
-            # admissible now, and still solvable if the grid voltage sags by vg_margin
-            if not (self._post_action_ok(base, vg, X, p, q) and (
-                    solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is not None)):
+            # still solvable if the grid voltage sags by vg_margin (closed form, cheap)
+            if solve_pcc_voltage(vg * (1.0 - self.vg_margin), p, q, X) is None:
                 return False
             # the next measurement stays in range if the grid voltage drifts by vg_drift
-            lim = self.projector.limits
             hi = solve_pcc_voltage(vg * (1.0 + self.vg_drift), p, q, X)
             lo = solve_pcc_voltage(vg * (1.0 - self.vg_drift), p, q, X)
-            return (hi is not None and hi <= lim.v_max and lo is not None and lo >= lim.v_min)
+            if hi is None or hi > lim.v_max or lo is None or lo < lim.v_min:
+                return False
+            # admissible now: voltage range, current limit, S_tau (one DNN2 call, last)
+            return self._post_action_ok(vg, X, p, q)
 
         if ok(P, Q):
             return 1.0

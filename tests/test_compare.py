@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from cisopt.compare import CONTROLLERS, TIMING_COLUMNS, CompareConfig, compare
+from cisopt.compare import CONTROLLERS, CompareConfig, comparable_rows, compare
 from cisopt.errors import InvalidParameterError
 
 SMALL = {"controllers": ("no-ess", "droop", "droop+bisection"), "episodes": 2,
@@ -19,14 +19,6 @@ SMALL = {"controllers": ("no-ess", "droop", "droop+bisection"), "episodes": 2,
 @pytest.fixture(scope="module")
 def small_result():
     return compare(CompareConfig(**SMALL))
-
-
-def _strip(rows):
-    """Rows without wall-clock columns; NaN (a collapsed step) compares equal to NaN."""
-    def norm(v):
-        return "nan" if isinstance(v, float) and math.isnan(v) else v
-
-    return [{k: norm(v) for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
 def test_rows_are_tidy_and_complete(small_result):
@@ -77,7 +69,7 @@ def test_summary_figures_follow_from_the_rows(small_result):
 
 def test_joblib_backend_equals_serial_row_for_row(small_result):
     res = compare(CompareConfig(**{**SMALL, "backend": "joblib", "n_jobs": 2}))
-    assert _strip(res.rows) == _strip(small_result.rows)
+    assert comparable_rows(res.rows) == comparable_rows(small_result.rows)
 
 
 def test_ray_backend_equals_serial_row_for_row(small_result):
@@ -89,7 +81,7 @@ def test_ray_backend_equals_serial_row_for_row(small_result):
         res = compare(CompareConfig(**{**SMALL, "backend": "ray"}))
     finally:
         ray.shutdown()
-    assert _strip(res.rows) == _strip(small_result.rows)
+    assert comparable_rows(res.rows) == comparable_rows(small_result.rows)
 
 
 def test_agents_and_mpc_run_and_the_filters_hold():

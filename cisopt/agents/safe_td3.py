@@ -188,10 +188,9 @@ class RegionPenalty:
         vd = (self.vd_offset + self.vd_scale * obs[:, self.vd_index]).clamp(min=50.0)
         P = action[:, 0] * self.p_max
         Q = action[:, 1] * self.q_max if action.shape[1] > 1 else th.zeros_like(P)
-        o = th.stack([vd, P / vd, Q / vd], dim=1)
         pen = th.relu(th.sqrt(P * P + Q * Q + 1e-6) / vd - self.i_max)
         if self.stability:
-            logit = self.net(o)[..., 0]
+            logit = self.net(th.stack([vd, P / vd, Q / vd], dim=1))[..., 0]
             pen = pen + th.relu(self.logit_tau + self.margin - logit) / self.scale
         return self.weight * pen.mean()
 

@@ -302,9 +302,7 @@ def impedance_time_domain(
         for m in range(X.shape[1]):
             vg_m, i_inj, di_inj = inj(t_eval[m])
             V[:, m] = model.pcc_voltage(X[:, m], vg_m, ss.i, i_inj, di_inj)
-            i_m = X[0:2, m]
-            di_m = model.converter_dynamics(X[:, m], V[:, m], ss.i)[0:2]
-            e = V[:, m] + p.Lf * di_m + p.Rf * i_m + p.w0 * p.Lf * (J2 @ i_m)
+            e = model.converter_voltage(X[:, m], V[:, m], ss.i)
             max_mod = max(max_mod, float(np.hypot(*e)) / vmax)
         dv = V - ss.v[:, None]
         di_in = -(X[0:2] - ss.i[:, None])

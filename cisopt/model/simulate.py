@@ -118,10 +118,7 @@ def simulate(op: object, seconds: float = 3.0, params: VSCParams | None = None, 
     for m in range(n):
         V[m] = model.pcc_voltage(X[m], ss.vg, ss.i)
         if m % 10 == 0:
-            i_m = X[m, 0:2]
-            di = model.converter_dynamics(X[m], V[m], ss.i)[0:2]
-            e = V[m] + p.Lf * di + p.Rf * i_m + p.w0 * p.Lf * np.array([-i_m[1], i_m[0]])
-            mod = max(mod, float(np.hypot(*e)) / vmax)
+            mod = max(mod, float(np.hypot(*model.converter_voltage(X[m], V[m], ss.i))) / vmax)
     cur = X[:, 0:2]
     dev = np.hypot(cur[:, 0] - ss.i[0], cur[:, 1] - ss.i[1])
     growth = _envelope_rate(sol.t, dev)

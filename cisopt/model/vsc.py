@@ -318,6 +318,10 @@ class GridFollowingVSC:
         e_x = e - self._Dd * v if ideal else e
         return e_x, dx, eps, v_c
 
+    def converter_voltage(self, x: FloatArray, v: FloatArray, iref: FloatArray) -> FloatArray:
+        """Converter terminal voltage ``e`` (global frame) for PCC voltage ``v``."""
+        return self._terminal_voltage(x, v, iref)[0] + self.ff_feedthrough * v
+
     def converter_dynamics(self, x: FloatArray, v: FloatArray, iref: FloatArray) -> FloatArray:
         """``dx/dt`` of the converter for PCC voltage ``v`` (global frame)."""
         p = self.params

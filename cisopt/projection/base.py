@@ -398,7 +398,7 @@ class Projector(ABC):
         """
         n_ev = 0
         if self.secondary is not None and self.secondary != self.name:
-            sec = self._secondary_projector()
+            sec = self._helper_projector(self.secondary)
             h = sec._project(i_u[None], b)
             n_ev += int(h.evals[0])
             ev = np.zeros(1, dtype=int)
@@ -444,14 +444,15 @@ class Projector(ABC):
                 lo_t = mid
         return x + hi_t * (anchor - x), evals, True
 
-    def _secondary_projector(self) -> Projector:
-        if getattr(self, "_secondary", None) is None:
+    def _helper_projector(self, name: str) -> Projector:
+        """Another registered projector on the same region, limits and tau (built once)."""
+        cache = self.__dict__.setdefault("_helpers", {})
+        if name not in cache:
             from cisopt.projection.registry import make_projector
 
-            self._secondary = make_projector(
-                self.secondary, region=self.region, limits=self.limits, tau=self.tau
-            )
-        return self._secondary
+            cache[name] = make_projector(name, region=self.region, limits=self.limits,
+                                         tau=self.tau)
+        return cache[name]
 
     # -------------------------------------------------------------- hook
     @abstractmethod
@@ -534,11 +535,7 @@ class PointwiseProjector(Projector):
     def _multistart(self, i_u: np.ndarray, bk: Bounds,
                     first: PointSolution) -> tuple[np.ndarray, bool, int, int]:
         """Second start from the bisection answer; the nearest admissible candidate wins."""
-        if getattr(self, "_seed_projector", None) is None:
-            from cisopt.projection.bisection import BisectionProjector
-
-            self._seed_projector = BisectionProjector(self.region, self.limits, tau=self.tau)
-        seed = self._seed_projector._project(i_u[None], bk)
+        seed = self._helper_projector("bisection")._project(i_u[None], bk)
         evals, iters = int(seed.evals[0]), 0
         cands = [first.i] if first.ok else []
         if seed.ok[0]:
@@ -552,8 +549,9 @@ class PointwiseProjector(Projector):
         if not cands:
             return first.i, False, evals, iters
         c = np.asarray(cands)
-        adm = bk.contains(c) & (self.logit(np.full(len(c), bk.vd[0]), c) >= 0.0)
-        evals += 1
+        ev = np.zeros(len(c), dtype=int)
+        adm = self._admissible(c, bk[np.zeros(len(c), dtype=int)], ev)
+        evals += int(ev.sum())
         if not adm.any():
             return first.i, first.ok, evals, iters
         d = np.where(adm, np.hypot(*(c - i_u).T), np.inf)
