@@ -5,13 +5,16 @@ system is stable iff the eigenloci ``lambda_i(L(j w))`` over ``w`` in
 ``(-inf, inf)`` encircle ``-1`` counter-clockwise exactly ``P`` times, ``P``
 the number of right-half-plane poles of ``L`` (here: of the converter
 admittance, i.e. of the converter against a stiff voltage; ``Zg`` has no
-poles).
+poles, and behind the LCL filter only the stable poles of a damped passive
+circuit). ``Zg`` is the network seen from the PCC
+(:func:`cisopt.model.impedance.grid_impedance`).
 
 :func:`gnc_full` counts the encirclements through the determinant
 ``Delta(jw) = det(I + L(jw)) = prod_i (1 + lambda_i)``, whose winding about
 the origin equals the total winding of the eigenloci about ``-1`` and needs
 no eigenvalue sorting. The sweep starts at ``w = 0`` and reaches far beyond
-the fastest pole, with the ``w -> inf`` limit ``L(inf) = -Lg C B`` appended;
+the fastest pole, with the ``w -> inf`` limit ``L(inf)`` appended
+(``-Lg C B``; 0 behind the LCL filter);
 negative frequencies are the complex conjugates (the dq model is real), so
 the winding over ``(-inf, inf)`` is twice the phase change over ``[0, inf)``:
 ``N_ccw = (arg Delta(j inf) - arg Delta(0)) / pi``. Steps whose phase change
@@ -124,14 +127,14 @@ def gnc_full(
         ([False, True], [True, True])
     """
     model = model if model is not None else GridFollowingVSC(params)
-    p = model.params
     ops = as_operating_points(ops)
     f = np.asarray(DEFAULT_FULL_FREQS if freqs is None else freqs, dtype=float)
     n = ops.shape[0]
     A, B, C = model.linearize(ops)
     P = (np.linalg.eigvals(A).real > 0).sum(axis=1)
-    # L(inf) = -Lg C B (first Markov parameter of Yc times s Lg).
-    Linf = -p.Lg * np.einsum("ak,nkb->nab", C, B)
+    # L(inf): -Lg C B on the inductive grid (first Markov parameter of Yc
+    # times s Lg); 0 behind the LCL filter (Zg -> Rd).
+    Linf = model.network.loop_at_infinity(C, B)
     d_inf = _det_i_plus(Linf.astype(complex))
     N = np.empty(n)
     margin = np.empty(n)

@@ -21,7 +21,9 @@ voltage feed-forward.
    steady response.
 
 The grid impedance in the same frame is
-``Zg,dq(s) = [[s Lg + Rg, -w0 Lg], [w0 Lg, s Lg + Rg]]`` (:func:`grid_impedance`).
+``Zg,dq(s) = [[s Lg + Rg, -w0 Lg], [w0 Lg, s Lg + Rg]]`` (:func:`grid_impedance`);
+with the LCL filter it is the network seen from the PCC, ``Lg`` in parallel
+with the damped filter capacitor (:class:`cisopt.model.elements.LCLNetwork`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from cisopt.model.elements import InductiveGrid, make_network
 from cisopt.model.params import VSCParams
 from cisopt.model.vsc import J2, GridFollowingVSC, as_operating_points
 from cisopt.types import ComplexArray, FloatArray
@@ -56,14 +59,10 @@ def _as_freqs(freqs: object) -> FloatArray:
 
 
 def grid_impedance(freqs: object, params: VSCParams | None = None) -> ComplexArray:
-    """Grid impedance ``Zg,dq(j 2 pi f)`` of shape ``(F, 2, 2)``."""
+    """Network impedance seen from the PCC, ``Zg,dq(j 2 pi f)``, shape ``(F, 2, 2)``."""
     p = params if params is not None else VSCParams()
     s = 2j * np.pi * _as_freqs(freqs)
-    Z = np.empty((s.size, 2, 2), dtype=complex)
-    Z[:, 0, 0] = Z[:, 1, 1] = s * p.Lg + p.Rg
-    Z[:, 0, 1] = -p.w0 * p.Lg
-    Z[:, 1, 0] = p.w0 * p.Lg
-    return Z
+    return make_network(p).impedance(s)
 
 
 def _resolvent_parts(
@@ -168,6 +167,8 @@ def impedance_by_injection(
     ops = as_operating_points(ops)
     f = _as_freqs(freqs)
     A, B, C = model.linearize(ops)
+    if not isinstance(model.network, InductiveGrid):
+        return _injection_closed(model, A, B, C, f, injection)
     n, nx = A.shape[0], model.nx
     Zs = p.Rg * _I2 + p.w0 * p.Lg * J2
     M = np.zeros((n, nx + 2, nx + 2), dtype=complex)
@@ -185,6 +186,32 @@ def impedance_by_injection(
         sol = np.linalg.solve(Mj, rhs)
         V = sol[:, nx:, :]
         Iin = -np.einsum("ak,nkb->nab", C, sol[:, :nx, :])
+        out[:, j] = V @ _inv2(Iin)
+    return out
+
+
+def _injection_closed(
+    model: GridFollowingVSC, A: FloatArray, B: FloatArray, C: FloatArray, f: FloatArray,
+    injection: str,
+) -> ComplexArray:
+    """Injection into a closed loop whose PCC voltage is an output of the states.
+
+    ``(jw I - A_cl) X = B_u U``, ``V = C_v X + D_u U``, ``I = -C X`` with the
+    voltage injection entering as a grid-source perturbation and the current
+    injection at the PCC node.
+    """
+    Acl, Bvg, Cv, _ = model.network.close(A, B, C)
+    if injection == "voltage":
+        Bu, Du = Bvg, np.zeros((A.shape[0], 2, 2))
+    else:
+        Bu, Du = model.network.current_injection_input(B)
+    n, ncl = Acl.shape[0], Acl.shape[1]
+    eye = np.eye(ncl)
+    out = np.empty((n, f.size, 2, 2), dtype=complex)
+    for j, fj in enumerate(f):
+        X = np.linalg.solve(2j * np.pi * fj * eye - Acl, Bu.astype(complex))
+        V = Cv @ X + Du
+        Iin = -np.einsum("ak,nkb->nab", C, X[:, : C.shape[1], :])
         out[:, j] = V @ _inv2(Iin)
     return out
 
@@ -290,10 +317,10 @@ def impedance_time_domain(
 
         def rhs(t: float, x: FloatArray, inj=inj) -> FloatArray:
             vg_t, i_inj, di_inj = inj(t)
-            return model.closed_loop_dynamics(x, vg_t, ss.i, i_inj, di_inj)[0]
+            return model.closed_loop_dynamics(x, vg_t, ss.ref, i_inj, di_inj)[0]
 
         sol = solve_ivp(
-            rhs, (0.0, t_eval[-1]), ss.x, method="LSODA", t_eval=t_eval, rtol=rtol, atol=atol
+            rhs, (0.0, t_eval[-1]), ss.x_closed, method="LSODA", t_eval=t_eval, rtol=rtol, atol=atol
         )
         if not sol.success:
             raise RuntimeError(f"time-domain simulation failed at {op}: {sol.message}")
@@ -301,8 +328,8 @@ def impedance_time_domain(
         V = np.empty((2, X.shape[1]))
         for m in range(X.shape[1]):
             vg_m, i_inj, di_inj = inj(t_eval[m])
-            V[:, m] = model.pcc_voltage(X[:, m], vg_m, ss.i, i_inj, di_inj)
-            e = model.converter_voltage(X[:, m], V[:, m], ss.i)
+            V[:, m] = model.pcc_voltage(X[:, m], vg_m, ss.ref, i_inj, di_inj)
+            e = model.converter_voltage(X[:, m], V[:, m], ss.ref)
             max_mod = max(max_mod, float(np.hypot(*e)) / vmax)
         dv = V - ss.v[:, None]
         di_in = -(X[0:2] - ss.i[:, None])

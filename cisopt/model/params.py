@@ -34,9 +34,12 @@ class VSCParams:
     the AC base of 110 V rms phase is ``vd = 110*sqrt(2) = 155.6 V``.
 
     Attributes:
-        Vdc: DC-side voltage (V). Enters only the modulation-limit check of the
-            time-domain model (``|e| <= Vdc/sqrt(3)``); the averaged
-            small-signal model assumes linear modulation.
+        Vdc: DC-side voltage (V), the reference ``Vdc*`` of the DC-link loop
+            when ``dc_link`` is on. Otherwise it enters only the
+            modulation-limit check of the time-domain model
+            (``|e| <= Vdc/sqrt(3)``); the averaged small-signal model assumes
+            linear modulation (the modulator divides by the measured DC
+            voltage, so the AC voltage does not depend on it).
         f_sw: Switching frequency (Hz).
         f_s: Sampling frequency of the digital controller (Hz).
         f0: Nominal grid frequency (Hz); the global dq frame rotates at 2*pi*f0.
@@ -63,6 +66,26 @@ class VSCParams:
         ff_cutoff_hz: Cut-off of the feed-forward low-pass (Hz).
         decoupling: Whether the current controller adds the dq cross-coupling
             term +w0*Lf*J*i (J the +90 degree rotation).
+        dc_link: Add the DC-link element: a capacitor ``Cdc`` at
+            ``Vdc`` (the reference ``Vdc*``) fed by a constant source power,
+            whose voltage PI sets the d-axis current reference
+            (:class:`cisopt.model.elements.DCLink`).
+        Cdc: DC-link capacitance (F).
+        kp_dc: Proportional gain of the DC-voltage PI (A/V).
+        ki_dc: Integral gain of the DC-voltage PI (A/(V s)).
+        outer_pq: Add outer active- and reactive-power loops: integral
+            controllers set id* and iq* from the errors of P and Q measured at
+            the PCC through a first-order low-pass
+            (:class:`cisopt.model.elements.OuterPQ`).
+        ki_p: Integral gain of the P loop (A/(W s)).
+        ki_q: Integral gain of the Q loop (A/(var s)).
+        pq_filter_hz: Cut-off of the P and Q measurement low-pass (Hz).
+        lcl: Add a shunt capacitor ``Cf`` with series damping resistor ``Rd``
+            at the PCC, making ``Lf``-``Cf``-``Lg`` an LCL filter
+            (:class:`cisopt.model.elements.LCLNetwork`). Needs ``Lg > 0`` and
+            ``Rd > 0``.
+        Cf: LCL filter capacitance (F).
+        Rd: Series damping resistor of the filter capacitor (Ohm).
         pll_input: What the PLL's PI acts on: ``"per_unit"`` (default:
             vq / (sqrt(2) v_base), the reading under which the paper's hardware
             facts at vd = 171.5 V come out as measured), ``"normalized"``
@@ -97,11 +120,28 @@ class VSCParams:
     ff_cutoff_hz: float = 1000.0
     decoupling: bool = True
     pll_input: PLLInput = "per_unit"
+    dc_link: bool = False
+    Cdc: float = 1e-3
+    kp_dc: float = 0.279
+    ki_dc: float = 4.39
+    outer_pq: bool = False
+    ki_p: float = 0.1
+    ki_q: float = 0.1
+    pq_filter_hz: float = 20.0
+    lcl: bool = False
+    Cf: float = 10e-6
+    Rd: float = 1.5
 
     # ------------------------------------------------------------------ checks
     def __post_init__(self) -> None:
-        positive = ("Vdc", "f_sw", "f_s", "f0", "Lf", "v_base", "ff_cutoff_hz")
-        nonneg = ("Lg", "kp_i", "ki_i", "kp_pll", "ki_pll", "Rf", "Rg", "delay_samples")
+        positive = (
+            "Vdc", "f_sw", "f_s", "f0", "Lf", "v_base", "ff_cutoff_hz", "Cdc", "pq_filter_hz",
+            "Cf",
+        )
+        nonneg = (
+            "Lg", "kp_i", "ki_i", "kp_pll", "ki_pll", "Rf", "Rg", "delay_samples", "kp_dc",
+            "ki_dc", "ki_p", "ki_q", "Rd",
+        )
         for name in positive:
             _check_real(name, getattr(self, name), lower=0.0, strict=True)
         for name in nonneg:
@@ -124,9 +164,32 @@ class VSCParams:
                 f"pll_input must be one of {_PLL_INPUT}; got {self.pll_input!r}"
                 + did_you_mean(str(self.pll_input), _PLL_INPUT)
             )
-        if not isinstance(self.decoupling, bool):
+        for name in ("decoupling", "dc_link", "outer_pq", "lcl"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidParameterError(
+                    f"{name} must be true or false; got {getattr(self, name)!r}"
+                )
+        if self.dc_link and self.outer_pq:
             raise InvalidParameterError(
-                f"decoupling must be true or false; got {self.decoupling!r}"
+                "dc_link and outer_pq both set the d-axis current reference; enable at most one"
+            )
+        if self.dc_link and self.ki_dc <= 0.0:
+            raise InvalidParameterError(
+                f"ki_dc must be > 0 with dc_link (the DC-voltage PI needs its integrator); "
+                f"got {self.ki_dc}"
+            )
+        if self.outer_pq and (self.ki_p <= 0.0 or self.ki_q <= 0.0):
+            raise InvalidParameterError(
+                f"ki_p and ki_q must be > 0 with outer_pq; got ki_p={self.ki_p}, ki_q={self.ki_q}"
+            )
+        if self.lcl and self.Lg <= 0.0:
+            raise InvalidParameterError(
+                f"Lg must be > 0 with lcl (the grid current is a state); got {self.Lg}"
+            )
+        if self.lcl and self.Rd <= 0.0:
+            raise InvalidParameterError(
+                f"Rd must be > 0 with lcl (the damping resistor keeps the PCC voltage an "
+                f"output of the states); got {self.Rd}"
             )
 
     # -------------------------------------------------------------- derived

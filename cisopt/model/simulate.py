@@ -98,13 +98,13 @@ def simulate(op: object, seconds: float = 3.0, params: VSCParams | None = None, 
         raise InvalidParameterError(f"sample_rate must be in [1000, 100000] Hz; "
                                     f"got {sample_rate!r}")
     ss = model.steady_state((vd, id_, iq))
-    x0 = ss.x.copy()
+    x0 = ss.x_closed.copy()
     x0[0] += kick
     x0[2] += angle_kick
     t_eval = np.arange(int(round(seconds * sample_rate)) + 1) / sample_rate
 
     def rhs(t: float, x: np.ndarray) -> np.ndarray:
-        return model.closed_loop_dynamics(x, ss.vg, ss.i)[0]
+        return model.closed_loop_dynamics(x, ss.vg, ss.ref)[0]
 
     sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), x0, method="LSODA", t_eval=t_eval,
                     rtol=rtol, atol=atol)
@@ -116,9 +116,9 @@ def simulate(op: object, seconds: float = 3.0, params: VSCParams | None = None, 
     mod = 0.0
     vmax = p.Vdc / math.sqrt(3.0)
     for m in range(n):
-        V[m] = model.pcc_voltage(X[m], ss.vg, ss.i)
+        V[m] = model.pcc_voltage(X[m], ss.vg, ss.ref)
         if m % 10 == 0:
-            mod = max(mod, float(np.hypot(*model.converter_voltage(X[m], V[m], ss.i))) / vmax)
+            mod = max(mod, float(np.hypot(*model.converter_voltage(X[m], V[m], ss.ref))) / vmax)
     cur = X[:, 0:2]
     dev = np.hypot(cur[:, 0] - ss.i[0], cur[:, 1] - ss.i[1])
     growth = _envelope_rate(sol.t, dev)

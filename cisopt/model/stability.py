@@ -76,7 +76,7 @@ def eigen_stability(
     n = ops.shape[0]
     margin = np.empty(n)
     crit = np.empty(n, dtype=complex)
-    poles = np.empty((n, model.nx), dtype=complex) if return_poles else None
+    poles = np.empty((n, model.nx_closed), dtype=complex) if return_poles else None
     for start in range(0, n, _CHUNK):
         sl = slice(start, min(n, start + _CHUNK))
         ev = np.linalg.eigvals(model.closed_loop_matrix(ops[sl]))

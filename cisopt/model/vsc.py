@@ -51,6 +51,17 @@ Grid (stiff source ``vg`` behind ``Lg``, ``Rg``)::
 With no capacitor at the PCC the PCC voltage is algebraic: eliminating
 ``di/dt`` between the two inductor equations gives ``v`` as an affine function
 of the state, which closes the loop (``closed_loop_matrix``).
+
+Composition
+-----------
+The flags ``dc_link``, ``outer_pq`` and ``lcl`` of
+:class:`~cisopt.model.params.VSCParams` add the elements of
+:mod:`cisopt.model.elements`: an outer loop whose states follow the core
+states and produce ``i*`` (the core then takes ``i*`` from it), and a network
+whose states (if any) follow the converter's in the closed-loop state
+``x_cl = [x, x_net]``. Named combinations are the presets of
+:mod:`cisopt.model.systems`. The converter subsystem (input ``v``, output
+``i``) always has ``D = 0``, so its admittance is strictly proper.
 """
 
 from __future__ import annotations
@@ -63,6 +74,7 @@ import numpy as np
 import scipy.signal
 
 from cisopt.errors import InvalidOperatingPointError
+from cisopt.model.elements import InductiveGrid, make_network, make_outer_loop
 from cisopt.model.params import VSCParams
 from cisopt.types import FloatArray
 
@@ -150,7 +162,7 @@ class SteadyState:
 
     Attributes:
         op: ``(vd, id, iq)`` at the PCC in the PLL frame (V, A, A).
-        x: Converter state vector at equilibrium.
+        x: Converter state vector at equilibrium (core and outer-loop states).
         v: PCC voltage in the global frame, ``(vd, 0)`` (V).
         i: Converter output current ``(id, iq)`` (A).
         e: Converter terminal voltage (global frame, V).
@@ -159,6 +171,11 @@ class SteadyState:
             relative to the grid.
         P: Active power ``vd * id`` (W, paper convention).
         Q: Reactive power ``vd * iq`` (var, paper convention; see module doc).
+        ref: Set-points of the outermost loop that make ``op`` the
+            equilibrium: ``(id*, iq*)`` for the bare current loop,
+            ``(P_src, iq*)`` with the DC link, ``(P*, Q*)`` with the outer
+            power loops (``GridFollowingVSC.ref_names``).
+        x_net: Network states at equilibrium (empty without an LCL filter).
     """
 
     op: tuple[float, float, float]
@@ -169,6 +186,13 @@ class SteadyState:
     vg: FloatArray
     P: float
     Q: float
+    ref: FloatArray
+    x_net: FloatArray
+
+    @property
+    def x_closed(self) -> FloatArray:
+        """Closed-loop state ``[x, x_net]`` at equilibrium."""
+        return np.concatenate([self.x, self.x_net])
 
     @property
     def vg_amplitude(self) -> float:
@@ -201,11 +225,13 @@ class GridFollowingVSC:
         p = self.params
         self._Ad, self._Bd, self._Cd, self._Dd = pade_realization(p.Td, p.pade_order)
         self.n_pade = self._Ad.shape[0]
+        self.outer = make_outer_loop(p)
+        self.network = make_network(p)
 
     # --------------------------------------------------------------- layout
     @cached_property
-    def state_names(self) -> tuple[str, ...]:
-        """Names of the converter states, in order."""
+    def core_state_names(self) -> tuple[str, ...]:
+        """Names of the current-loop, PLL, delay and feed-forward states."""
         names = ["id", "iq", "theta", "w_pll", "z_d", "z_q"]
         names += [f"delay_d{k}" for k in range(self.n_pade)]
         names += [f"delay_q{k}" for k in range(self.n_pade)]
@@ -213,10 +239,35 @@ class GridFollowingVSC:
             names += ["vff_d", "vff_q"]
         return tuple(names)
 
+    @cached_property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the converter states (core, then outer loop), in order."""
+        return self.core_state_names + self.outer.state_names
+
+    @cached_property
+    def closed_state_names(self) -> tuple[str, ...]:
+        """Names of the closed-loop states (converter, then network)."""
+        return self.state_names + self.network.state_names
+
     @property
     def nx(self) -> int:
-        """Number of states."""
+        """Number of converter states."""
         return len(self.state_names)
+
+    @property
+    def nx_core(self) -> int:
+        """Number of core states."""
+        return len(self.core_state_names)
+
+    @property
+    def nx_closed(self) -> int:
+        """Number of closed-loop states."""
+        return len(self.closed_state_names)
+
+    @property
+    def ref_names(self) -> tuple[str, ...]:
+        """Names of the set-points in :attr:`SteadyState.ref`."""
+        return self.outer.ref_names
 
     @property
     def _sl_del_d(self) -> slice:
@@ -259,7 +310,7 @@ class GridFollowingVSC:
         vff0 = v0 if p.feedforward != "off" else np.zeros(2)
         dec = 1.0 if p.decoupling else 0.0
         z0 = (e0 - vff0 - dec * p.w0 * p.Lf * (J2 @ i0)) / p.ki_i
-        x = np.zeros(self.nx)
+        x = np.zeros(self.nx_core)
         x[0:2] = i0
         x[4:6] = z0
         if self.n_pade:
@@ -268,9 +319,12 @@ class GridFollowingVSC:
             x[self._sl_del_q] = xd_unit * e0[1]
         if p.feedforward == "filtered":
             x[self._i_vf : self._i_vf + 2] = v0
-        vg = v0 - p.Rg * i0 - p.w0 * p.Lg * (J2 @ i0)
+        x = x[: self.nx_core]
+        x_outer, ref = self.outer.steady_state(v0, i0, e0)
+        x_net, vg = self.network.steady_state(v0, i0)
         return SteadyState(
-            op=(vd, id_, iq), x=x, v=v0, i=i0, e=e0, vg=vg, P=vd * id_, Q=vd * iq
+            op=(vd, id_, iq), x=np.concatenate([x, x_outer]), v=v0, i=i0, e=e0, vg=vg,
+            P=vd * id_, Q=vd * iq, ref=ref, x_net=x_net,
         )
 
     # ------------------------------------------------------------ nonlinear
@@ -279,7 +333,8 @@ class GridFollowingVSC:
     ) -> tuple[FloatArray, FloatArray, float, FloatArray]:
         """Return ``(e_x, xdot_ctrl, eps, v_c)`` where ``e = e_x + c v``.
 
-        ``xdot_ctrl`` holds the derivatives of all states except the current.
+        ``x`` are the core states; ``xdot_ctrl`` holds the derivatives of the
+        core states except the current.
         """
         p = self.params
         th = x[2]
@@ -299,7 +354,7 @@ class GridFollowingVSC:
         else:
             v_ff_x, ideal = np.zeros(2), False
         e_star = p.kp_i * err + p.ki_i * x[4:6] + v_ff_x + dec * p.w0 * p.Lf * (J2 @ i_c)
-        dx = np.zeros(self.nx)
+        dx = np.zeros(self.nx_core)
         dx[2] = p.kp_pll * eps + x[3]
         dx[3] = p.ki_pll * eps
         dx[4:6] = err
@@ -318,40 +373,55 @@ class GridFollowingVSC:
         e_x = e - self._Dd * v if ideal else e
         return e_x, dx, eps, v_c
 
-    def converter_voltage(self, x: FloatArray, v: FloatArray, iref: FloatArray) -> FloatArray:
-        """Converter terminal voltage ``e`` (global frame) for PCC voltage ``v``."""
-        return self._terminal_voltage(x, v, iref)[0] + self.ff_feedthrough * v
+    def converter_voltage(self, x: FloatArray, v: FloatArray, ref: FloatArray) -> FloatArray:
+        """Converter terminal voltage ``e`` (global frame) for PCC voltage ``v``.
 
-    def converter_dynamics(self, x: FloatArray, v: FloatArray, iref: FloatArray) -> FloatArray:
+        ``x`` is the converter state (closed-loop states beyond it are
+        ignored), ``ref`` the set-points (:attr:`SteadyState.ref`).
+        """
+        nc = self.nx_core
+        iref = self.outer.iref(x[nc : self.nx], ref)
+        return self._terminal_voltage(x[:nc], v, iref)[0] + self.ff_feedthrough * v
+
+    def converter_dynamics(self, x: FloatArray, v: FloatArray, ref: FloatArray) -> FloatArray:
         """``dx/dt`` of the converter for PCC voltage ``v`` (global frame)."""
         p = self.params
-        e_x, dx, _, _ = self._terminal_voltage(x, v, iref)
+        nc = self.nx_core
+        xo = x[nc : self.nx]
+        iref = self.outer.iref(xo, ref)
+        e_x, dx, _, _ = self._terminal_voltage(x[:nc], v, iref)
         e = e_x + self.ff_feedthrough * v
         i = x[0:2]
         dx[0:2] = (e - v - p.Rf * i - p.w0 * p.Lf * (J2 @ i)) / p.Lf
-        return dx
+        return np.concatenate([dx, self.outer.dynamics(xo, ref, v, i, e)])
 
     def pcc_voltage(
         self,
         x: FloatArray,
         vg: FloatArray,
-        iref: FloatArray,
+        ref: FloatArray,
         i_inj: FloatArray | None = None,
         di_inj: FloatArray | None = None,
     ) -> FloatArray:
-        """PCC voltage from the state, solving the algebraic inductor node.
+        """PCC voltage from the closed-loop state ``x`` (converter, then network).
 
         ``i_inj`` is a current injected into the PCC node (A, global frame)
-        with derivative ``di_inj``; the grid current is ``i + i_inj``.
+        with derivative ``di_inj``. Without a capacitor at the PCC the node is
+        algebraic and solved here (the grid current is ``i + i_inj``); with
+        the LCL filter ``v = vc + Rd (i + i_inj - ig)``.
         """
         p = self.params
         i = x[0:2]
         zero = np.zeros(2)
         i_inj = zero if i_inj is None else i_inj
         di_inj = zero if di_inj is None else di_inj
+        if not isinstance(self.network, InductiveGrid):
+            return self.network.pcc_voltage(x[self.nx :], i, i_inj)
         c = self.ff_feedthrough
         # e_x does not depend on v (v enters e only through c v); any v will do.
-        e_x, _, _, _ = self._terminal_voltage(x, _UNIT_D, iref)
+        nc = self.nx_core
+        iref = self.outer.iref(x[nc : self.nx], ref)
+        e_x, _, _, _ = self._terminal_voltage(x[:nc], _UNIT_D, iref)
         num = (
             p.Lg * (e_x - p.Rf * i)
             + p.Lf * (vg + p.Rg * (i + i_inj))
@@ -364,13 +434,17 @@ class GridFollowingVSC:
         self,
         x: FloatArray,
         vg: FloatArray,
-        iref: FloatArray,
+        ref: FloatArray,
         i_inj: FloatArray | None = None,
         di_inj: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
-        """``(dx/dt, v)`` of the converter connected to the grid (with injection)."""
-        v = self.pcc_voltage(x, vg, iref, i_inj, di_inj)
-        return self.converter_dynamics(x, v, iref), v
+        """``(dx/dt, v)`` of the closed-loop state ``[x, x_net]`` (with injection)."""
+        v = self.pcc_voltage(x, vg, ref, i_inj, di_inj)
+        dx = self.converter_dynamics(x[: self.nx], v, ref)
+        if self.network.n:
+            i_inj = np.zeros(2) if i_inj is None else i_inj
+            dx = np.concatenate([dx, self.network.dynamics(x[self.nx :], v, x[0:2], vg, i_inj)])
+        return dx, v
 
     # ------------------------------------------------------------ linear
     def linearize(self, ops: object) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -384,16 +458,46 @@ class GridFollowingVSC:
 
             d i_c = d i - d theta J i0,  d v_c = d v - d theta J v0,
             d e   = d e_c + d theta J e0.
+
+        The core rows are built over ``[dx_core, dv, di*]``; the outer loop's
+        ``di* = G dx_outer`` and its own rows (from ``di``, ``dv``, ``de``)
+        complete the converter model.
         """
         ops = as_operating_points(ops)
+        rows, d_e, e0 = self._core_rows(ops)
+        n = ops.shape[0]
+        nc, nx = self.nx_core, self.nx
+        V, IR = slice(nc, nc + 2), slice(nc + 2, nc + 4)
+        A = np.zeros((n, nx, nx))
+        B = np.zeros((n, nx, 2))
+        A[:, :nc, :nc] = rows[:, :, :nc]
+        B[:, :nc] = rows[:, :, V]
+        if self.outer.n:
+            G = self.outer.G
+            A[:, :nc, nc:] = rows[:, :, IR] @ G
+            # de over [dx, dv]
+            de_x = np.concatenate([d_e[:, :, :nc], d_e[:, :, IR] @ G], axis=2)
+            de_v = d_e[:, :, V]
+            r = self.outer.linear_rows(ops, e0)
+            A[:, nc:, nc:] = r["x"]
+            A[:, nc:, 0:2] += r["i"]
+            A[:, nc:, :] += r["e"] @ de_x
+            B[:, nc:] = r["v"] + r["e"] @ de_v
+        C = np.zeros((2, nx))
+        C[:, 0:2] = _I2
+        return A, B, C
+
+    def _core_rows(self, ops: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Core rows over ``[dx_core, dv, di*]`` and the rows of ``de``; also ``e0``."""
         p = self.params
         n = ops.shape[0]
-        nx = self.nx
+        nx = self.nx_core
         vd, id_, iq = ops[:, 0], ops[:, 1], ops[:, 2]
-        # Rows of the map [dx; dv] -> quantity, shape (n, k, nx + 2).
-        ncol = nx + 2
+        # Rows of the map [dx; dv; di*] -> quantity, shape (n, k, nx + 4).
+        ncol = nx + 4
         TH, W, Z = 2, 3, slice(4, 6)
         V = slice(nx, nx + 2)
+        IR = slice(nx + 2, nx + 4)
 
         Jv0 = np.stack([np.zeros(n), vd], axis=1)  # J v0 = (0, vd)
         Ji0 = np.stack([-iq, id_], axis=1)  # J i0
@@ -411,6 +515,7 @@ class GridFollowingVSC:
         d_vc[:, :, TH] = -Jv0
         d_eps = np.asarray(p.pll_gain_scale(vd)).reshape(-1, 1) * d_vc[:, 1, :]
         d_err = -d_ic
+        d_err[:, :, IR] += _I2
         dec = 1.0 if p.decoupling else 0.0
         if p.feedforward == "ideal":
             d_vff = d_vc
@@ -448,35 +553,26 @@ class GridFollowingVSC:
             rows[:, sl] = r
         d_e = d_ec.copy()
         d_e[:, :, TH] += Je0
-        d_i = d_e
+        d_i = d_e.copy()
         d_i[:, :, V] -= _I2
         d_i[:, :, 0:2] -= p.Rf * _I2 + p.w0 * p.Lf * J2
         rows[:, 0:2] = d_i / p.Lf
-
-        A = rows[:, :, :nx]
-        B = rows[:, :, nx:]
-        C = np.zeros((2, nx))
-        C[:, 0:2] = _I2
-        return A, B, C
+        return rows, d_e, e0
 
     def closed_loop_matrix(self, ops: object) -> FloatArray:
-        """Batched state matrix of the converter connected to the grid.
+        """Batched state matrix ``(n, nx_closed, nx_closed)`` of the closed loop.
 
-        Eliminating the algebraic PCC voltage,
-        ``dv = (I - Lg B_i)^-1 ((Rg I + w0 Lg J) C + Lg A_i) dx``
-        where ``A_i, B_i`` are the current rows of ``A, B``, and
-        ``A_cl = A + B K``.
+        Without a capacitor at the PCC the algebraic PCC voltage is
+        eliminated, ``dv = (I - Lg B_i)^-1 ((Rg I + w0 Lg J) C + Lg A_i) dx``
+        (``A_i, B_i`` the current rows of ``A, B``) and ``A_cl = A + B K``;
+        with the LCL filter the network states join
+        (:meth:`cisopt.model.elements.LCLNetwork.close`).
         """
         A, B, C = self.linearize(ops)
         return self._close(A, B, C)
 
     def _close(self, A: FloatArray, B: FloatArray, C: FloatArray) -> FloatArray:
-        p = self.params
-        Ai, Bi = A[:, 0:2, :], B[:, 0:2, :]
-        Zs = p.Rg * _I2 + p.w0 * p.Lg * J2
-        M = _I2 - p.Lg * Bi
-        K = np.linalg.solve(M, (Zs @ C)[None] + p.Lg * Ai)
-        return A + B @ K
+        return self.network.close(A, B, C)[0]
 
     # ---------------------------------------------------- python-control
     def state_space(self, op: object):  # -> control.StateSpace
@@ -499,15 +595,12 @@ class GridFollowingVSC:
         import control
 
         A, B, C = self.linearize(op)
-        p = self.params
-        Ai, Bi = A[0, 0:2, :], B[0, 0:2, :]
-        Zs = p.Rg * _I2 + p.w0 * p.Lg * J2
-        M = _I2 - p.Lg * Bi
-        K = np.linalg.solve(M, Zs @ C + p.Lg * Ai)
-        Minv = np.linalg.inv(M)
-        Acl = A[0] + B[0] @ K
+        closed = self.network.close(A, B, C)
+        Acl, Bvg, Cv, Dv = (m[0] for m in closed)
+        Ci = np.zeros((2, self.nx_closed))
+        Ci[:, 0:2] = _I2
         return control.ss(
-            Acl, B[0] @ Minv, np.vstack([K, C]), np.vstack([Minv, np.zeros((2, 2))]),
-            states=list(self.state_names),
+            Acl, Bvg, np.vstack([Cv, Ci]), np.vstack([Dv, np.zeros((2, 2))]),
+            states=list(self.closed_state_names),
             inputs=["vg_d", "vg_q"], outputs=["vd", "vq", "id", "iq"],
         )
