@@ -24,21 +24,35 @@ __all__ = ["main", "read_operating_points"]
 
 
 # ---------------------------------------------------------------- helpers
+def _add_system_option(p: argparse.ArgumentParser) -> None:
+    from cisopt.model.systems import DEFAULT_SYSTEM, SYSTEMS
+
+    p.add_argument(
+        "--system",
+        default=DEFAULT_SYSTEM,
+        choices=list(SYSTEMS),
+        help="benchmark system preset (cisopt.model.systems): "
+        + "; ".join(f"{k}: {v[0]}" for k, v in SYSTEMS.items())
+        + f" (default {DEFAULT_SYSTEM})",
+    )
+
+
 def _add_param_option(p: argparse.ArgumentParser) -> None:
+    _add_system_option(p)
     p.add_argument(
         "--param",
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="override a system parameter of cisopt.model.VSCParams, e.g. Lg=0.01 "
-        "(henries), kp_pll=5.63, feedforward=off; repeatable",
+        help="override a system parameter of cisopt.model.VSCParams (after --system), e.g. "
+        "Lg=0.01 (henries), kp_pll=5.63, feedforward=off, Rd=3; repeatable",
     )
 
 
 def _params(args: argparse.Namespace):
-    from cisopt.model.params import VSCParams
+    from cisopt.model.systems import system_params
 
-    return VSCParams().with_overrides(args.param)
+    return system_params(getattr(args, "system", "paper"), args.param)
 
 
 def read_operating_points(path: str | Path) -> tuple[list[dict[str, str]], list[str], np.ndarray]:
@@ -130,7 +144,7 @@ class _Progress:
 def _load_region(args: argparse.Namespace, params):
     from cisopt.region.region import StabilityRegion, default_region_path
 
-    path = args.model or default_region_path()
+    path = args.model or default_region_path(params)
     return StabilityRegion.load(path, params)
 
 

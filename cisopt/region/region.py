@@ -46,9 +46,26 @@ class RegionFileError(InputFileError):
     """A region model file is missing, corrupted, or does not match."""
 
 
-def default_region_path() -> Path:
-    """Path of the region model shipped inside the package."""
-    return Path(str(resources.files("cisopt") / "data" / "region_default.npz"))
+def default_region_path(params: VSCParams | None = None) -> Path:
+    """Path of the region model shipped for the system preset of ``params``.
+
+    The paper's system (``params`` None or without elements) ships as
+    ``region_default.npz``, another preset ``name`` as ``region_<name>.npz``.
+    Raises :class:`RegionFileError` naming the preset when none is shipped.
+    """
+    from cisopt.model.systems import system_of
+
+    name = "paper" if params is None else system_of(params)
+    data = Path(str(resources.files("cisopt") / "data"))
+    path = data / ("region_default.npz" if name == "paper" else f"region_{name}.npz")
+    if not path.is_file():
+        shipped = sorted(p.stem.removeprefix("region_") for p in data.glob("region_*.npz"))
+        raise RegionFileError(
+            f"no region model is shipped for system {name!r} (shipped: "
+            f"{', '.join('paper' if s == 'default' else s for s in shipped)}); train one with "
+            f"`cisopt train-region --system {name} --output FILE` and pass it with --model FILE"
+        )
+    return path
 
 
 @dataclass
@@ -262,7 +279,7 @@ class StabilityRegion:
 
 
 def load_default_region(params: VSCParams | None = None) -> StabilityRegion:
-    """The region model shipped with cisopt (trained by `cisopt train-region`)."""
-    return StabilityRegion.load(default_region_path(), params)
+    """The region model shipped with cisopt for the preset of ``params``."""
+    return StabilityRegion.load(default_region_path(params), params)
 
 
