@@ -64,7 +64,8 @@ class ClairvoyantMPC(Controller):
 
         p, lim = env.params, env.limits
         T = p.episode_steps
-        X = env.vsc.w0 * env.vsc.Lg
+        X = env._X
+        Z = X if isinstance(X, complex) else complex(0.0, X)
         dp = np.asarray(env._dp_seq[:T], dtype=float)
         vg = np.array([env._vg(t) for t in range(T)])
         h = p.dt / p.n_sub
@@ -87,9 +88,12 @@ class ClairvoyantMPC(Controller):
             opti.subject_to(df[t + 1] == a * df[t] + b * (dp[t] + P[t]) / p.s_base)
             opti.subject_to(soc[t + 1] == soc[t] + (lim.eta_c * pch[t] - pdis[t] / lim.eta_d)
                             * p.dt / lim.energy)
-            opti.subject_to((v[t] ** 2 + X * q[t]) ** 2 + (X * P[t]) ** 2 == vg[t] ** 2 * v[t] ** 2)
+            # |v^2 - Z S| = vg v with Z S = a + j b (envs.solve_pcc_voltage)
+            za = Z.real * P[t] - Z.imag * q[t]
+            zb = Z.real * q[t] + Z.imag * P[t]
+            opti.subject_to((v[t] ** 2 - za) ** 2 + zb**2 == vg[t] ** 2 * v[t] ** 2)
             # the high-voltage root, the one the circuit settles on
-            opti.subject_to(2.0 * v[t] ** 2 >= vg[t] ** 2 - 2.0 * X * q[t])
+            opti.subject_to(2.0 * v[t] ** 2 >= vg[t] ** 2 + 2.0 * za)
             opti.subject_to(P[t] ** 2 + q[t] ** 2 <= ((lim.i_max - 1e-3) * v[t]) ** 2)
             opti.subject_to(f(ca.vertcat(v[t], P[t] / v[t], q[t] / v[t]))
                             >= env.region.logit_tau + self.logit_margin)

@@ -12,7 +12,6 @@ unstable cells per critical-mode frequency band.
 from __future__ import annotations
 
 import argparse
-
 from pathlib import Path
 
 from cisopt.model.shape import plot_shapes, slice_shape

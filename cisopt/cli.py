@@ -24,12 +24,12 @@ __all__ = ["main", "read_operating_points"]
 
 
 # ---------------------------------------------------------------- helpers
-def _add_system_option(p: argparse.ArgumentParser) -> None:
+def _add_system_option(p: argparse.ArgumentParser, *, default: str | None = "paper") -> None:
     from cisopt.model.systems import DEFAULT_SYSTEM, SYSTEMS
 
     p.add_argument(
         "--system",
-        default=DEFAULT_SYSTEM,
+        default=default,
         choices=list(SYSTEMS),
         help="benchmark system preset (cisopt.model.systems): "
         + "; ".join(f"{k}: {v[0]}" for k, v in SYSTEMS.items())
@@ -440,7 +440,8 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 
     cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
                       p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
-                      learning_rate=args.learning_rate, region_penalty=args.region_penalty)
+                      learning_rate=args.learning_rate, region_penalty=args.region_penalty,
+                      system=args.system, region=args.model)
     t0 = time.perf_counter()
     _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
@@ -463,7 +464,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     cfg = with_overrides(
         base, controllers=tuple(args.controllers) if args.controllers else None,
         episodes=args.episodes, seed=args.seed, backend=args.backend, address=args.address,
-        n_jobs=args.jobs)
+        n_jobs=args.jobs, system=args.system, region=args.model)
     if args.no_figures:
         cfg = with_overrides(cfg, figures=False)
     print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
@@ -548,6 +549,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", help="Ray cluster address (default: a local instance)")
     p.add_argument("--jobs", type=int, help="joblib workers (default: all cores)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_system_option(p, default=None)
+    p.add_argument("--model", help="region model file for --system (default: the shipped one)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser(
@@ -688,6 +691,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial exploration-noise std (default 0.9, the paper's)")
     p.add_argument("--learning-rate", type=float, default=1e-4,
                    help="Adam learning rate (Table II: 1e-4)")
+    _add_system_option(p)
+    p.add_argument("--model", help="region model file for --system (default: the shipped one)")
     p.add_argument("--region-penalty", type=float, default=0.0,
                    help="weight of the region-aware actor-loss term (default 0: the paper's)")
     p.set_defaults(func=_cmd_train_agent)

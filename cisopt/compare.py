@@ -131,6 +131,13 @@ class CompareConfig:
         agents: Policy files replacing shipped agents, ``{agent name: path}``.
         mpc_max_iter: IPOPT iteration limit of the MPC bound.
         figures: Write the figures.
+        system: Benchmark system preset (:mod:`cisopt.model.systems`) the
+            episodes run on: its ground truth, its Thevenin grid and its
+            region model.
+        region: Region model file for ``system`` (default: the one shipped for
+            it). Agents are the shipped ones (trained on ``paper``) unless
+            ``agents`` names others; the manifest records where each was
+            trained.
     """
 
     controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
@@ -144,6 +151,8 @@ class CompareConfig:
     agents: dict[str, str] = field(default_factory=dict)
     mpc_max_iter: int = 3000
     figures: bool = True
+    system: str = "paper"
+    region: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controllers", tuple(self.controllers))
@@ -171,6 +180,12 @@ class CompareConfig:
             raise InvalidParameterError(
                 f"backend must be one of {', '.join(BACKENDS)}; got {self.backend!r}"
                 + did_you_mean(self.backend, BACKENDS))
+        from cisopt.model.systems import SYSTEMS
+
+        if self.system not in SYSTEMS:
+            raise InvalidParameterError(
+                f"system must be one of {', '.join(SYSTEMS)}; got {self.system!r}"
+                + did_you_mean(str(self.system), SYSTEMS))
         object.__setattr__(self, "agents", {str(k): str(v) for k, v in dict(self.agents).items()})
         known = {s.agent for s in CONTROLLERS.values() if s.agent}
         for k in self.agents:
@@ -231,6 +246,16 @@ def _make_controller(name: str, cfg: dict[str, Any]):
     return AgentController(policy_path(spec.agent, cfg["agents"]), name)
 
 
+def _system(cfg: dict[str, Any]):
+    """``(params, region)`` of the configured system (region None: the shipped one)."""
+    from cisopt.model.systems import system_params
+    from cisopt.region.region import StabilityRegion
+
+    params = system_params(cfg.get("system", "paper"))
+    region = StabilityRegion.load(cfg["region"], params) if cfg.get("region") else None
+    return params, region
+
+
 def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, Any]:
     """One (controller, episode): the rows, the within-step traces, the MPC status.
 
@@ -241,7 +266,8 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
     from cisopt.projection import Status
 
     spec = CONTROLLERS[controller]
-    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"])
+    params, region = _system(cfg)
+    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region)
     env = SafetyFilter(base, spec.projector) if spec.projector else base
     ctrl = _make_controller(controller, cfg)
     seed = cfg["seed"] + episode
@@ -500,8 +526,10 @@ def _agent_policies(config: CompareConfig) -> dict[str, Any]:
                 f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
                 f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a "
                 "--p-only policy does not fit)")
+        trained = pol.meta.get("config", {}) if isinstance(pol.meta.get("config"), dict) else {}
         out[name] = {"policy": str(path), "sha256": pol.meta.get("sha256"),
-                     "trained_behind": pol.projector, "run_behind": spec.projector}
+                     "trained_behind": pol.projector, "run_behind": spec.projector,
+                     "trained_on": trained.get("system", "paper"), "run_on": config.system}
     return out
 
 

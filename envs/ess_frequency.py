@@ -87,7 +87,7 @@ from cisopt.model.vsc import GridFollowingVSC
 from cisopt.projection.base import OperatingLimits
 from cisopt.region.region import StabilityRegion, load_default_region
 
-__all__ = ["FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage"]
+__all__ = ["FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage", "grid_thevenin"]
 
 
 @dataclass(frozen=True)
@@ -155,19 +155,43 @@ class FrequencyParams:
                 raise InvalidParameterError(f"{name} must be > 0; got {getattr(self, name)!r}")
 
 
-def solve_pcc_voltage(vg: float, P: float, Q: float, X: float) -> float | None:
+def solve_pcc_voltage(vg: float, P: float, Q: float, X: float | complex) -> float | None:
     """PCC d-axis voltage for grid amplitude ``vg`` and injection (P, Q) through ``X``.
 
-    Solves ``(vd^2 + X Q)^2 + (X P)^2 = vg^2 vd^2`` (paper convention
-    Q = vd iq, q axis leading) for the high-voltage root; ``None`` when no
-    operating point exists (voltage collapse).
+    ``X`` is the grid reactance (Ohm) or, complex, the Thevenin impedance
+    ``Z`` seen from the PCC (then ``vg`` is the Thevenin source amplitude).
+    With ``v = vg' + Z i`` and ``i = (P + j Q) / vd`` (paper convention,
+    q axis leading) ``|vd^2 - Z (P + j Q)| = vg vd``; with ``Z S = a + j b``
+    this is ``(vd^2 - a)^2 + b^2 = vg^2 vd^2`` — for ``Z = j X``,
+    ``(vd^2 + X Q)^2 + (X P)^2 = vg^2 vd^2``. Returns the high-voltage root;
+    ``None`` when no operating point exists (voltage collapse).
     """
-    b = vg * vg - 2.0 * X * Q
-    disc = b * b - 4.0 * X * X * (P * P + Q * Q)
+    if isinstance(X, complex):
+        zs = X * complex(P, Q)
+        b = vg * vg + 2.0 * zs.real
+        disc = b * b - 4.0 * abs(zs) ** 2
+    else:
+        b = vg * vg - 2.0 * X * Q
+        disc = b * b - 4.0 * X * X * (P * P + Q * Q)
     if b <= 0.0 or disc < 0.0:
         return None
     u = 0.5 * (b + math.sqrt(disc))
     return math.sqrt(u) if u > 0 else None
+
+
+def grid_thevenin(vsc: VSCParams) -> tuple[float | complex, float]:
+    """``(Z, k)``: the network seen from the PCC at the fundamental, and ``|vg'| / |vg|``.
+
+    The paper's grid is the reactance ``Z = w0 Lg`` (a float, ``k = 1``);
+    with ``Rg > 0`` or the LCL filter's damped capacitor (``Zc = Rd +
+    1/(j w0 Cf)``) it is the complex ``Z = Zg || Zc`` of the Thevenin
+    equivalent, whose source is ``vg Zc / (Zg + Zc)``.
+    """
+    zg = complex(vsc.Rg, vsc.w0 * vsc.Lg)
+    if not vsc.lcl:
+        return (vsc.w0 * vsc.Lg, 1.0) if vsc.Rg == 0.0 else (zg, 1.0)
+    zc = complex(vsc.Rd, -1.0 / (vsc.w0 * vsc.Cf))
+    return zg * zc / (zg + zc), abs(zc / (zg + zc))
 
 
 class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -213,7 +237,8 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self.region = region or load_default_region(self.vsc)
         self.p_only = bool(p_only)
         self._model = GridFollowingVSC(self.vsc)
-        self._X = self.vsc.w0 * self.vsc.Lg
+        # the network seen from the PCC: reactance or Thevenin impedance, source ratio
+        self._X, self._k_th = grid_thevenin(self.vsc)
         self.action_space = spaces.Box(-1.0, 1.0, (1 if self.p_only else 2,), dtype=np.float32)
         self.observation_space = spaces.Box(-10.0, 10.0, (6,), dtype=np.float32)
         self._t = 0
@@ -248,8 +273,9 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._soc
 
     def _vg(self, t: int) -> float:
+        """Amplitude of the source behind the network's Thevenin impedance (V)."""
         p = self.params
-        return p.vg_nominal * (
+        return self._k_th * p.vg_nominal * (
             1.0 + p.vg_swing * math.sin(2 * math.pi * t / p.vg_period_steps + self._vg_phase)
             + self._vg_noise[min(t, len(self._vg_noise) - 1)]
         )

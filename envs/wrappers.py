@@ -135,7 +135,7 @@ class SafetyFilter(gym.Wrapper):
         info["action_applied"] = applied
         return obs, reward, terminated, truncated, info
 
-    def _post_action_ok(self, vg: float, X: float, P: float, Q: float) -> bool:
+    def _post_action_ok(self, vg: float, X: float | complex, P: float, Q: float) -> bool:
         lim = self.projector.limits
         vd = solve_pcc_voltage(vg, P, Q, X)
         if vd is None or not (lim.v_min <= vd <= lim.v_max):
@@ -152,9 +152,11 @@ class SafetyFilter(gym.Wrapper):
     def _guard(self, base: Any, executed: tuple[float, float]) -> float:
         """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible."""
         vd = base.measured_vd
-        X = base.vsc.w0 * base.vsc.Lg
+        X = base._X  # reactance, or complex Thevenin impedance (grid_thevenin)
         p_prev, q_prev = base.last_injection
-        vg = float(np.hypot(vd + X * q_prev / vd, X * p_prev / vd))
+        # Thevenin source amplitude from the measurement: vg' = vd - Z (P + j Q) / vd
+        vg = float(abs(vd - (X if isinstance(X, complex) else 1j * X)
+                       * complex(p_prev, q_prev) / vd))
         P, Q = executed
 
         lim = self.projector.limits

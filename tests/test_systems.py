@@ -275,3 +275,93 @@ def test_dc_link_crossover_is_about_10_hz():
         return int((np.abs(poles) < 2 * np.pi * 40.0).sum())
 
     assert slow(p) == slow(system_params("paper")) + 2
+
+
+# ------------------------------------------------------- pipeline (--system)
+def test_cli_label_on_a_preset_matches_the_eigenvalues(capsys):
+    import json
+
+    from cisopt.cli import main
+
+    op = (151.5, 4.0, -12.0)  # inside pq-lcl's unstable ~10 Hz island, stable on the paper's
+    assert eigen_stability([op], system_params("paper")).stable[0]
+    for method in ("eigen", "gnc", "dnn2"):
+        assert main(["label", "--system", "pq-lcl", "--vd", "151.5", "--id", "4", "--iq", "-12",
+                     "--method", method, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["stable"] in ("False", False, "0", 0), method
+
+
+def test_region_for_another_system_is_refused(capsys):
+    from cisopt.cli import main
+    from cisopt.region.region import default_region_path
+
+    assert main(["region", "--system", "pq", "--model",
+                 str(default_region_path(system_params("pq-lcl")))]) == 2
+    assert "trained for other system parameters" in capsys.readouterr().err
+    # an element combination without a preset has no shipped region: the error says what to do
+    assert main(["region", "--param", "dc_link=true", "--param", "lcl=true"]) == 2
+    err = capsys.readouterr().err
+    assert "no region model is shipped for system 'custom'" in err and "train-region" in err
+
+
+def test_project_and_bench_on_a_preset(tmp_path, capsys):
+    import json
+
+    from cisopt.cli import main
+
+    assert main(["project", "--system", "pq-lcl", "--method", "nlp", "--vd", "151.5", "--id",
+                 "4", "--iq", "-12"]) == 0
+    assert "projected" in capsys.readouterr().out
+    out = tmp_path / "bench.json"
+    assert main(["bench", "projection", "--system", "pq-lcl", "--n", "30", "--oracle-n", "2",
+                 "--methods", "bisection", "qp", "oracle", "--output", str(out)]) == 0
+    rows = {r["method"]: r for r in json.loads(out.read_text())}
+    assert rows["bisection"]["in_safe_set"] == 1.0 and rows["qp"]["in_safe_set"] == 1.0
+    side = json.loads((tmp_path / "bench.json.manifest.json").read_text())
+    assert side["config"]["params"]["lcl"] and side["config"]["params"]["outer_pq"]
+
+
+def test_env_power_flow_behind_the_lcl_matches_the_model():
+    # The environment's Thevenin power flow gives the PCC voltage at which the
+    # model's steady state needs exactly the grid voltage the environment has.
+    from cisopt.envs import ESSFrequencyEnv, solve_pcc_voltage
+
+    p = system_params("pq-lcl")
+    env = ESSFrequencyEnv(vsc=p)
+    env.reset(seed=0)
+    for P, Q in ((1500.0, -500.0), (-1200.0, -300.0)):
+        vth = env._vg(3)
+        vd = solve_pcc_voltage(vth, P, Q, env._X)
+        ss = GridFollowingVSC(p).steady_state((vd, P / vd, Q / vd))
+        assert ss.vg_amplitude == pytest.approx(vth / env._k_th, rel=1e-10)
+    # and the complex form reduces to the reactance form
+    assert solve_pcc_voltage(150.0, 1000.0, -800.0, 1j * 6.28) == pytest.approx(
+        solve_pcc_voltage(150.0, 1000.0, -800.0, 6.28), rel=1e-12)
+
+
+def test_compare_on_a_preset_records_where_agents_were_trained(tmp_path):
+    from cisopt.compare import CompareConfig, compare
+
+    cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection"), episodes=1,
+                        episode_steps=8, backend="serial", figures=False, system="pq-lcl")
+    res = compare(cfg)
+    rows = [r for r in res.rows if r["controller"] == "safe-td3-bisection"]
+    assert rows and all(r["truly_stable"] for r in rows)
+    assert res.manifest["config"]["system"] == "pq-lcl"
+    agent = res.manifest["agents"]["safe-td3-bisection"]
+    assert (agent["trained_on"], agent["run_on"]) == ("paper", "pq-lcl")
+    with pytest.raises(InvalidParameterError, match="did you mean 'dc-link'"):
+        CompareConfig(system="dc_link")
+
+
+def test_train_agent_on_a_preset(tmp_path):
+    from cisopt.cli import main
+
+    out = tmp_path / "agent"
+    assert main(["train-agent", "--system", "pq-lcl", "--projector", "qp", "--steps", "120",
+                 "--output", str(out)]) == 0
+    import json
+
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["config"]["system"] == "pq-lcl"

@@ -45,6 +45,9 @@ class AgentConfig:
         learning_rate: Adam learning rate of actor and critics (Table II: 1e-4).
         region_penalty: Weight of :class:`~cisopt.agents.safe_td3.RegionPenalty`
             in the actor loss (0: the paper's loss; not used with ``none``).
+        system: Benchmark system preset (:mod:`cisopt.model.systems`) of the
+            environment (its ground truth, grid and region model).
+        region: Region model file for ``system`` (default: the one shipped).
     """
 
     projector: str = "bisection"
@@ -60,13 +63,20 @@ class AgentConfig:
     gamma: float = PAPER_HYPERPARAMETERS["gamma"]
     learning_rate: float = PAPER_HYPERPARAMETERS["learning_rate"]
     region_penalty: float = 0.0
+    system: str = "paper"
+    region: str | None = None
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
     """The environment an agent trains in: filtered unless ``projector == "none"``."""
     from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+    from cisopt.model.systems import system_params
+    from cisopt.region.region import StabilityRegion
 
-    env = ESSFrequencyEnv(p_only=config.p_only, **env_kwargs)
+    params = system_params(config.system)
+    if config.region is not None:
+        env_kwargs.setdefault("region", StabilityRegion.load(config.region, params))
+    env = ESSFrequencyEnv(p_only=config.p_only, vsc=params, **env_kwargs)
     return env if config.projector == "none" else SafetyFilter(env, config.projector)
 
 
