@@ -331,8 +331,11 @@ def _slice_projections(region, vds, methods):
 
     raw = []
     for vd in vds:
-        # points deep in the unstable corner (high id, negative iq), inside the box
-        cand = np.array([(vd, 18.0, -8.7), (vd, 16.0, -16.0), (vd, 19.0, 4.0), (vd, 8.0, -18.0)])
+        # truly unstable points: the paper's corner (high id, negative iq), then the
+        # islands and far boundaries of the other presets
+        cand = np.array([(vd, 18.0, -8.7), (vd, 16.0, -16.0), (vd, 19.0, 4.0), (vd, 8.0, -18.0),
+                         (vd, 3.0, -12.0), (vd, -12.0, 16.0), (vd, 0.0, -9.0),
+                         (vd, -18.0, -18.0)])
         bad = cand[~eigen_stability(cand, region.params).stable]
         raw.append(bad[:3])
     raw = np.concatenate(raw)
