@@ -365,3 +365,18 @@ def test_train_agent_on_a_preset(tmp_path):
 
     man = json.loads((out / "manifest.json").read_text())
     assert man["config"]["system"] == "pq-lcl"
+
+
+def test_cli_scan_on_a_preset(tmp_path):
+    from cisopt.cli import main
+    from cisopt.model.scan import load_scan
+
+    out = tmp_path / "scan.npz"
+    assert main(["scan", "--system", "pq-lcl", "--vd", "110:170:30", "--id=-10:10:10",
+                 "--iq=-12:12:6", "--fp", "1:5:2", "--output", str(out)]) == 0
+    res = load_scan(out)
+    p = system_params("pq-lcl")
+    assert (res.stable_eigen == eigen_stability(res.ops, p).stable).all()
+    assert (res.stable_eigen == res.stable_gnc).all() and not res.stable_eigen.all()
+    assert np.allclose(res.Z, impedance_analytic(res.ops, res.freqs, p))
+    assert res.manifest["config"]["params"]["lcl"] is True
