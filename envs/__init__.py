@@ -6,7 +6,18 @@
 
 from __future__ import annotations
 
-from cisopt.envs.ess_frequency import ESSFrequencyEnv, FrequencyParams, solve_pcc_voltage
+from cisopt.envs.ess_frequency import (
+    ESSFrequencyEnv,
+    FrequencyParams,
+    grid_thevenin,
+    solve_pcc_voltage,
+)
 from cisopt.envs.wrappers import SafetyFilter
 
-__all__ = ["ESSFrequencyEnv", "FrequencyParams", "SafetyFilter", "solve_pcc_voltage"]
+__all__ = [
+    "ESSFrequencyEnv",
+    "FrequencyParams",
+    "SafetyFilter",
+    "grid_thevenin",
+    "solve_pcc_voltage",
+]
