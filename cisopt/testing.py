@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["MODEL_OPTION_SETS", "operating_points", "check_projector"]
+import numpy as np
+
+__all__ = ["MODEL_OPTION_SETS", "operating_points", "check_projector", "fd_jacobian"]
 
 #: Combinations of modelling options every model check should run over.
 MODEL_OPTION_SETS: list[dict[str, Any]] = [
@@ -20,6 +22,16 @@ MODEL_OPTION_SETS: list[dict[str, Any]] = [
     {"pll_input": "normalized", "Rf": 0.1, "Rg": 0.3},
     {"pll_input": "volts"},
 ]
+
+
+def fd_jacobian(f, x0: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central finite-difference Jacobian of ``f`` at ``x0`` (relative step ``h``)."""
+    cols = []
+    for k in range(x0.size):
+        dx = np.zeros_like(x0)
+        dx[k] = h * max(1.0, abs(x0[k]))
+        cols.append((f(x0 + dx) - f(x0 - dx)) / (2 * dx[k]))
+    return np.stack(cols, axis=1)
 
 
 def operating_points(

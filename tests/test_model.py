@@ -15,18 +15,9 @@ from cisopt.model import GridFollowingVSC, VSCParams
 from cisopt.model.stability import eigen_stability
 from cisopt.model.vsc import pade_realization
 from cisopt.testing import MODEL_OPTION_SETS as OPTION_SETS
-from cisopt.testing import operating_points
+from cisopt.testing import fd_jacobian, operating_points
 
 OPS = [(155.6, 10.0, 0.0), (171.5, 13.1, -6.3), (120.0, -15.0, 12.0), (190.0, 5.0, -18.0)]
-
-
-def _fd_jacobian(f, x0, h=1e-6):
-    cols = []
-    for k in range(x0.size):
-        dx = np.zeros_like(x0)
-        dx[k] = h * max(1.0, abs(x0[k]))
-        cols.append((f(x0 + dx) - f(x0 - dx)) / (2 * dx[k]))
-    return np.stack(cols, axis=1)
 
 
 # ------------------------------------------------------------ steady state
@@ -58,13 +49,13 @@ def test_linearization_matches_finite_differences(opts, op):
     m = GridFollowingVSC(VSCParams(**opts))
     ss = m.steady_state(op)
     A, B, C = m.linearize(op)
-    Afd = _fd_jacobian(lambda x: m.converter_dynamics(x, ss.v, ss.i), ss.x)
-    Bfd = _fd_jacobian(lambda v: m.converter_dynamics(ss.x, v, ss.i), ss.v)
+    Afd = fd_jacobian(lambda x: m.converter_dynamics(x, ss.v, ss.i), ss.x)
+    Bfd = fd_jacobian(lambda v: m.converter_dynamics(ss.x, v, ss.i), ss.v)
     scale = np.abs(A[0]).max()
     assert np.abs(A[0] - Afd).max() < 1e-7 * scale
     assert np.abs(B[0] - Bfd).max() < 1e-7 * max(1.0, np.abs(B[0]).max())
     Acl = m.closed_loop_matrix(op)[0]
-    Acl_fd = _fd_jacobian(lambda x: m.closed_loop_dynamics(x, ss.vg, ss.i)[0], ss.x)
+    Acl_fd = fd_jacobian(lambda x: m.closed_loop_dynamics(x, ss.vg, ss.i)[0], ss.x)
     assert np.abs(Acl - Acl_fd).max() < 1e-7 * np.abs(Acl).max()
 
 

@@ -25,18 +25,10 @@ from cisopt.model.impedance import (
 from cisopt.model.simulate import simulate
 from cisopt.model.stability import eigen_stability
 from cisopt.model.systems import SYSTEMS, system_of, system_params
+from cisopt.testing import fd_jacobian
 
 NAMES = list(SYSTEMS)
 OPS = [(151.5, 10.0, -5.0), (111.6, -12.0, 8.0), (171.5, 15.0, 3.0)]
-
-
-def _fd_jacobian(f, x0, h=1e-6):
-    cols = []
-    for k in range(x0.size):
-        dx = np.zeros_like(x0)
-        dx[k] = h * max(1.0, abs(x0[k]))
-        cols.append((f(x0 + dx) - f(x0 - dx)) / (2 * dx[k]))
-    return np.stack(cols, axis=1)
 
 
 @pytest.fixture(scope="module", params=NAMES)
@@ -81,12 +73,12 @@ def test_linearization_matches_finite_differences(system, op):
     _, m = system
     ss = m.steady_state(op)
     A, B, _ = m.linearize(op)
-    Afd = _fd_jacobian(lambda x: m.converter_dynamics(x, ss.v, ss.ref), ss.x)
-    Bfd = _fd_jacobian(lambda v: m.converter_dynamics(ss.x, v, ss.ref), ss.v)
+    Afd = fd_jacobian(lambda x: m.converter_dynamics(x, ss.v, ss.ref), ss.x)
+    Bfd = fd_jacobian(lambda v: m.converter_dynamics(ss.x, v, ss.ref), ss.v)
     assert np.abs(A[0] - Afd).max() < 1e-7 * np.abs(A[0]).max()
     assert np.abs(B[0] - Bfd).max() < 1e-7 * max(1.0, np.abs(B[0]).max())
     Acl = m.closed_loop_matrix(op)[0]
-    Acl_fd = _fd_jacobian(lambda x: m.closed_loop_dynamics(x, ss.vg, ss.ref)[0], ss.x_closed)
+    Acl_fd = fd_jacobian(lambda x: m.closed_loop_dynamics(x, ss.vg, ss.ref)[0], ss.x_closed)
     assert np.abs(Acl - Acl_fd).max() < 1e-7 * np.abs(Acl).max()
 
 

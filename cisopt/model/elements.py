@@ -47,6 +47,7 @@ __all__ = [
     "make_network",
 ]
 
+#: The +90 degree rotation ``J`` of the dq plane (q leads d).
 J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 _I2 = np.eye(2)
 

@@ -74,7 +74,7 @@ import numpy as np
 import scipy.signal
 
 from cisopt.errors import InvalidOperatingPointError
-from cisopt.model.elements import InductiveGrid, make_network, make_outer_loop
+from cisopt.model.elements import J2, InductiveGrid, make_network, make_outer_loop
 from cisopt.model.params import VSCParams
 from cisopt.types import FloatArray
 
@@ -86,7 +86,6 @@ __all__ = [
     "pade_realization",
 ]
 
-J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 _I2 = np.eye(2)
 _UNIT_D = np.array([1.0, 0.0])
 
