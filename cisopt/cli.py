@@ -289,6 +289,12 @@ def _print_region_metrics(region) -> None:
               "stable share given up "
               f"{100 * cal['stable_share_given_up']:.3f} % at tau vs "
               f"{100 * cal['stable_share_given_up_at_0.5']:.3f} % at 0.5")
+        fal = cal.get("falsification")
+        if fal:
+            found = ", ".join(str(r["unstable"]) for r in fal["rounds"])
+            print(f"falsification on the learned boundary ({fal['n_points_per_round']} points "
+                  f"per round): truly unstable found per round {found}; tau "
+                  f"{fal['tau_in']:.6g} -> {fal['tau_out']:.6g}")
     for key in ("at_tau", "at_0.5"):
         r = ev.get(key)
         if not r:

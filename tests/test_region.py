@@ -180,6 +180,7 @@ def test_small_end_to_end_training():
         n_calibration=5_000,
         n_evaluation=20_000,
         dnn1_eval_points=300,
+        falsify_points=5_000,
     )
     region = train_region(cfg)
     ev = region.metadata["metrics"]["evaluation"]
@@ -187,6 +188,9 @@ def test_small_end_to_end_training():
     assert ev["at_0.5"]["accuracy"] > 0.985
     cal = region.metadata["metrics"]["calibration"]
     assert region.tau > cal["max_p_truly_unstable"] and region.tau >= 0.5
+    fal = cal["falsification"]
+    assert fal["tau_out"] == region.tau >= fal["tau_in"]
+    assert fal["rounds"][-1]["unstable"] == 0 or len(fal["rounds"]) == 8
     assert 0.0 <= region.metadata["metrics"]["dnn1_gnc_labels"]["agreement"] <= 1.0
 
 
@@ -207,10 +211,48 @@ def test_pipeline_is_deterministic_for_a_seed():
     cfg = RegionTrainConfig(
         seed=2, train_dnn1=False, n_uniform=3000, n_boundary_seeds=2000,
         dnn2=DNN2Config(hidden=(8, 8), epochs=2, batch_size=512),
-        n_calibration=1000, n_evaluation=1000,
+        n_calibration=1000, n_evaluation=1000, falsify_points=2000,
     )
     a, b = train_region(cfg), train_region(cfg)
     assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])
                for x, y in zip(a.weights, b.weights, strict=True))
     assert a.tau == b.tau
     assert a.metadata["train_data_sha256"] == b.metadata["train_data_sha256"]
+
+
+def test_falsification_raises_tau_until_the_learned_boundary_is_truly_stable():
+    # The shipped pq-lcl model at tau = 0.5: projections onto its level set
+    # land on truly unstable points; falsify_tau must find them and raise tau
+    # until a fresh level-set sample (another seed) holds (almost) none.
+    from cisopt.model import GridFollowingVSC
+    from cisopt.model.stability import eigen_stability
+    from cisopt.model.systems import system_params
+    from cisopt.region.pipeline import RegionTrainConfig, falsify_tau
+    from cisopt.region.region import load_default_region
+
+    region = load_default_region(system_params("pq-lcl"))
+    cfg = RegionTrainConfig.from_dict(region.metadata["config"])
+    low = dataclasses.replace(region, tau=0.5)
+    model = GridFollowingVSC(region.params)
+
+    def unstable_share_on_level_set(tau: float, seed: int) -> float:
+        rng = np.random.default_rng(seed)
+        lt = np.log(tau / (1 - tau))
+        pool = rng.uniform([100, -20, -20], [200, 20, 20], (80_000, 3))
+        z = region.logit(pool)
+        a = pool[z >= lt][rng.integers((z >= lt).sum(), size=20_000)]
+        b = pool[z < lt][rng.integers((z < lt).sum(), size=20_000)].copy()
+        b[:, 0] = a[:, 0]
+        for _ in range(32):
+            m = 0.5 * (a + b)
+            ins = region.logit(m) >= lt
+            a = np.where(ins[:, None], m, a)
+            b = np.where(ins[:, None], b, m)
+        return float((~eigen_stability(a, model=model).stable).mean())
+
+    before = unstable_share_on_level_set(0.5, 123)
+    tau, report = falsify_tau(low, cfg, n_points=20_000)
+    after = unstable_share_on_level_set(tau, 123)
+    assert before > 0.01  # at 0.5 the learned boundary is false-safe in places
+    assert tau > 0.5 and report["rounds"][-1]["unstable"] == 0
+    assert after < 0.1 * before and after <= 2e-4

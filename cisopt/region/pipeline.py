@@ -21,7 +21,9 @@ Pipeline (paper Sec. III-C-1, with the choices documented in the README):
    the learned boundary and a uniform set almost never samples there: tau is
    the smallest probability above every truly unstable calibration point
    (never below 0.5); the stable share given up is reported on the uniform
-   part.
+   part. Then :func:`falsify_tau` samples the learned boundary itself, where
+   projectors land, and raises tau until none of its points is truly
+   unstable.
 6. **Evaluate** on >= 20,000 held-out uniform points labelled by eigenvalues:
    accuracy, ROC AUC, AP, false-safe rate, overall and in the band
    ``|margin| < band_margin`` around the true boundary.
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import time
 import tomllib
 from collections.abc import Callable
@@ -79,6 +82,9 @@ class RegionTrainConfig:
         n_evaluation: Held-out evaluation points (>= 20,000 by the spec).
         band_margin: Half-width (1/s) of the boundary band of the evaluation.
         dnn1_eval_points: Evaluation points on which DNN1-GNC labels are scored.
+        falsify: After calibration, raise tau until sampled points of the
+            learned boundary hold no truly unstable one (:func:`falsify_tau`).
+        falsify_points: Level-set points per falsification round.
     """
 
     seed: int = 0
@@ -98,6 +104,8 @@ class RegionTrainConfig:
     n_evaluation: int = 20_000
     band_margin: float = 0.5
     dnn1_eval_points: int = 5_000
+    falsify: bool = True
+    falsify_points: int = 100_000
 
     def __post_init__(self) -> None:
         if self.label_source not in LABEL_SOURCES:
@@ -113,7 +121,7 @@ class RegionTrainConfig:
                 raise InvalidParameterError(f"{name} must be [low, high] with low < high")
         if self.vd_range[0] <= 0:
             raise InvalidParameterError("vd_range must lie above 0 V")
-        for name in ("n_uniform", "n_calibration", "n_evaluation"):
+        for name in ("n_uniform", "n_calibration", "n_evaluation", "falsify_points"):
             if getattr(self, name) < 1:
                 raise InvalidParameterError(f"{name} must be >= 1")
 
@@ -207,6 +215,72 @@ def boundary_samples(
         a = np.where(same[:, None], m, a)
         b = np.where(same[:, None], b, m)
     return np.concatenate(pts), np.concatenate(labs)
+
+
+def falsify_tau(
+    region: StabilityRegion,
+    config: RegionTrainConfig,
+    *,
+    n_points: int = 100_000,
+    rounds: int = 8,
+    seed: int | None = None,
+) -> tuple[float, dict[str, Any]]:
+    """Raise ``tau`` until no sampled point of the learned boundary is truly unstable.
+
+    Projectors land *on* the learned boundary ``{p = tau}``, so that level
+    set is where a false-safe point costs most, and a calibration set drawn
+    uniformly or around the true boundary can miss a sliver of it (a box
+    face, a corner where two boundary pieces meet). Each round samples
+    ``n_points`` points of the level set on the safe side (random segments
+    from a point of ``S_tau`` to one outside at the same vd, bisected on the
+    DNN2 logit to 1e-9 of the segment), labels them by eigenvalues and, for every truly
+    unstable one, walks the segment back into ``S_tau`` (bisection on the
+    eigenvalue truth) to the last unstable point; ``tau`` becomes just above
+    the largest probability found there. Stops at the first round without a
+    counterexample (or after ``rounds``). Returns ``(tau, report)``.
+    """
+    model = GridFollowingVSC(region.params)
+    rng = np.random.default_rng([config.seed if seed is None else seed, 7919, 5])
+    tau = float(region.tau)
+    history = []
+    for _ in range(rounds):
+        lt = math.log(tau / (1.0 - tau))
+        pool = sample_domain(config, 4 * n_points, rng)
+        z = region.logit(pool)
+        inside, outside = pool[z >= lt], pool[z < lt]
+        if len(inside) == 0 or len(outside) == 0:
+            history.append({"tau": tau, "n": 0, "unstable": 0})
+            break
+        # segments inside one vd slice, as a projector searches at the measured vd
+        a = inside[rng.integers(len(inside), size=n_points)]
+        b = outside[rng.integers(len(outside), size=n_points)].copy()
+        b[:, 0] = a[:, 0]
+        for _ in range(32):  # bisection on the logit: a stays inside
+            m = 0.5 * (a + b)
+            ins = region.logit(m) >= lt
+            a = np.where(ins[:, None], m, a)
+            b = np.where(ins[:, None], b, m)
+        bad = ~eigen_stability(a, model=model).stable
+        history.append({"tau": tau, "n": int(n_points), "unstable": int(bad.sum())})
+        if not bad.any():
+            break
+        # walk each counterexample back towards a deep inside point
+        deep = inside[rng.integers(len(inside), size=int(bad.sum()))]
+        u, s_ = a[bad], deep
+        s_ok = eigen_stability(s_, model=model).stable
+        u, s_ = u[s_ok], s_[s_ok]
+        p_max = float(region.probability(a[bad]).max())
+        for _ in range(24):  # bisection on the truth: u stays unstable
+            m = 0.5 * (u + s_)
+            st = eigen_stability(m, model=model).stable
+            u = np.where(st[:, None], u, m)
+            s_ = np.where(st[:, None], m, s_)
+        if len(u):
+            p_max = max(p_max, float(region.probability(u).max()))
+        tau = float(min(np.nextafter(p_max, 1.0), 1.0 - 1e-12))
+    report = {"rounds": history, "tau_in": float(region.tau), "tau_out": tau,
+              "n_points_per_round": int(n_points)}
+    return tau, report
 
 
 def evaluation_set(
@@ -318,6 +392,12 @@ def train_region(
         "stable_share_given_up_at_0.5": float((p_cal[stable_cal] < 0.5).mean()),
     }
     region.tau = tau
+    if cfg.falsify:
+        tau, calibration["falsification"] = falsify_tau(region, cfg,
+                                                        n_points=cfg.falsify_points)
+        region.tau = tau
+        calibration["tau"] = tau
+        calibration["stable_share_given_up"] = float((p_cal[stable_cal] < tau).mean())
 
     # --- evaluate on held-out eigenvalue truth
     ev_ops, ev_truth = evaluation_set(cfg, params, salt=1)
