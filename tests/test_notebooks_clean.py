@@ -10,9 +10,9 @@ import pytest
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 
 
-def test_the_three_notebooks_exist():
+def test_the_comparison_notebooks_exist():
     assert [p.stem for p in NOTEBOOKS] == ["01_stability_region", "02_projection_methods",
-                                          "03_frequency_regulation"]
+                                          "03_frequency_regulation", "04_benchmark_systems"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
