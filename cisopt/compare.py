@@ -129,15 +129,18 @@ class CompareConfig:
         n_jobs: joblib workers (-1: all cores).
         droop_gain: k_p of the droop controllers (W/Hz).
         agents: Policy files replacing shipped agents, ``{agent name: path}``.
+            Without one, an agent shipped for ``system``
+            (``cisopt/data/agents/<system>/<name>/``) is used, else the one
+            trained on the paper's system.
         mpc_max_iter: IPOPT iteration limit of the MPC bound.
         figures: Write the figures.
         system: Benchmark system preset (:mod:`cisopt.model.systems`) the
             episodes run on: its ground truth, its Thevenin grid and its
             region model.
         region: Region model file for ``system`` (default: the one shipped for
-            it). Agents are the shipped ones (trained on ``paper``) unless
-            ``agents`` names others; the manifest records where each was
-            trained.
+            it). Agents are those shipped for ``system`` where there are
+            any, else the paper's, unless ``agents`` names others; the
+            manifest records where each was trained (``trained_on``).
     """
 
     controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
@@ -226,11 +229,18 @@ class CompareConfig:
 
 
 # ------------------------------------------------------------------ cells
-def policy_path(agent: str, agents: dict[str, str]) -> Path:
-    """The policy file of an agent: its ``[compare.agents]`` override, else the shipped one."""
+def policy_path(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
+    """The policy file of an agent: its override, else the one shipped for ``system``.
+
+    Without an override (``[compare.agents]``) and without an agent shipped
+    for ``system``, the agent shipped for the paper's system is used.
+    """
     from cisopt.agents.policy import agents_dir
 
-    return Path(agents[agent]) if agent in agents else agents_dir() / agent / "policy.npz"
+    if agent in agents:
+        return Path(agents[agent])
+    own = agents_dir(system) / agent / "policy.npz"
+    return own if own.is_file() else agents_dir() / agent / "policy.npz"
 
 
 def _make_controller(name: str, cfg: dict[str, Any]):
@@ -243,7 +253,8 @@ def _make_controller(name: str, cfg: dict[str, Any]):
         return Droop(k_p=cfg["droop_gain"], k_q=0.0)
     if spec.kind == "mpc":
         return ClairvoyantMPC(max_iter=cfg["mpc_max_iter"])
-    return AgentController(policy_path(spec.agent, cfg["agents"]), name)
+    return AgentController(policy_path(spec.agent, cfg["agents"], cfg.get("system", "paper")),
+                           name)
 
 
 def _system(cfg: dict[str, Any]):
@@ -518,9 +529,9 @@ def _agent_policies(config: CompareConfig) -> dict[str, Any]:
         spec = CONTROLLERS[name]
         if not spec.agent:
             continue
-        path = policy_path(spec.agent, config.agents)
+        path = policy_path(spec.agent, config.agents, config.system)
         own = spec.agent in config.agents
-        pol = load_policy(path) if own else load_shipped_policy(spec.agent)
+        pol = load_policy(path) if own or path.is_file() else load_shipped_policy(spec.agent)
         if (pol.obs_dim, pol.action_dim) != (6, 2):
             raise InvalidParameterError(
                 f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "

@@ -31,9 +31,10 @@ __all__ = ["Policy", "save_policy", "load_policy", "shipped_agents", "load_shipp
 SCHEMA = "cisopt.policy/1"
 
 
-def agents_dir() -> Path:
-    """Folder of the shipped agents."""
-    return Path(__file__).resolve().parent.parent / "data" / "agents"
+def agents_dir(system: str = "paper") -> Path:
+    """Folder of the agents shipped for ``system`` (the paper's at the top level)."""
+    root = Path(__file__).resolve().parent.parent / "data" / "agents"
+    return root if system == "paper" else root / system
 
 
 class Policy:
@@ -135,17 +136,17 @@ def load_policy(path: str | Path) -> Policy:
     return Policy(layers, meta)
 
 
-def shipped_agents() -> list[str]:
-    """Names of the agents shipped in the package."""
-    d = agents_dir()
+def shipped_agents(system: str = "paper") -> list[str]:
+    """Names of the agents shipped in the package for ``system`` (trained on it)."""
+    d = agents_dir(system)
     return sorted(p.parent.name for p in d.glob("*/policy.npz")) if d.is_dir() else []
 
 
-def load_shipped_policy(name: str) -> Policy:
-    """Load the shipped agent ``name`` (see :func:`shipped_agents`)."""
-    names = shipped_agents()
+def load_shipped_policy(name: str, system: str = "paper") -> Policy:
+    """Load the agent ``name`` shipped for ``system`` (see :func:`shipped_agents`)."""
+    names = shipped_agents(system)
     if name not in names:
         raise InvalidParameterError(
-            f"no shipped agent {name!r}{did_you_mean(name, names)}; shipped: "
-            f"{', '.join(names) or 'none'}")
-    return load_policy(agents_dir() / name / "policy.npz")
+            f"no shipped agent {name!r} for system {system!r}{did_you_mean(name, names)}; "
+            f"shipped: {', '.join(names) or 'none'}")
+    return load_policy(agents_dir(system) / name / "policy.npz")
