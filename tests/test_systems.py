@@ -335,14 +335,18 @@ def test_env_power_flow_behind_the_lcl_matches_the_model():
 def test_compare_on_a_preset_records_where_agents_were_trained(tmp_path):
     from cisopt.compare import CompareConfig, compare
 
-    cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection"), episodes=1,
-                        episode_steps=8, backend="serial", figures=False, system="pq-lcl")
+    cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection", "safe-td3-nlp"),
+                        episodes=1, episode_steps=8, backend="serial", figures=False,
+                        system="pq-lcl")
     res = compare(cfg)
-    rows = [r for r in res.rows if r["controller"] == "safe-td3-bisection"]
+    rows = [r for r in res.rows if r["controller"].startswith("safe-td3")]
     assert rows and all(r["truly_stable"] for r in rows)
     assert res.manifest["config"]["system"] == "pq-lcl"
-    agent = res.manifest["agents"]["safe-td3-bisection"]
-    assert (agent["trained_on"], agent["run_on"]) == ("paper", "pq-lcl")
+    native = res.manifest["agents"]["safe-td3-bisection"]  # shipped for pq-lcl
+    assert (native["trained_on"], native["run_on"]) == ("pq-lcl", "pq-lcl")
+    assert "/pq-lcl/" in native["policy"]
+    paper = res.manifest["agents"]["safe-td3-nlp"]  # none shipped for pq-lcl: the paper's
+    assert (paper["trained_on"], paper["run_on"]) == ("paper", "pq-lcl")
     with pytest.raises(InvalidParameterError, match="did you mean 'dc-link'"):
         CompareConfig(system="dc_link")
 
@@ -372,3 +376,17 @@ def test_cli_scan_on_a_preset(tmp_path):
     assert (res.stable_eigen == res.stable_gnc).all() and not res.stable_eigen.all()
     assert np.allclose(res.Z, impedance_analytic(res.ops, res.freqs, p))
     assert res.manifest["config"]["params"]["lcl"] is True
+
+
+def test_agents_shipped_per_system():
+    from cisopt.agents.policy import agents_dir, load_shipped_policy, shipped_agents
+    from cisopt.compare import policy_path
+
+    assert shipped_agents("pq-lcl") == ["safe-td3-bisection"]
+    pol = load_shipped_policy("safe-td3-bisection", "pq-lcl")
+    assert pol.meta["config"]["system"] == "pq-lcl" and pol.projector == "bisection"
+    assert policy_path("safe-td3-bisection", {}, "pq-lcl") == (
+        agents_dir("pq-lcl") / "safe-td3-bisection" / "policy.npz")
+    assert policy_path("safe-td3-qp", {}, "pq-lcl") == agents_dir() / "safe-td3-qp" / "policy.npz"
+    with pytest.raises(InvalidParameterError, match="for system 'pq-lcl'"):
+        load_shipped_policy("safe-td3-qp", "pq-lcl")
