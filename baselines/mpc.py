@@ -62,10 +62,11 @@ class ClairvoyantMPC(Controller):
         """Solve the episode's problem from the environment's scenario."""
         import casadi as ca
 
+        from cisopt.envs.ess_frequency import as_impedance
+
         p, lim = env.params, env.limits
         T = p.episode_steps
-        X = env._X
-        Z = X if isinstance(X, complex) else complex(0.0, X)
+        Z = as_impedance(env._X)
         dp = np.asarray(env._dp_seq[:T], dtype=float)
         vg = np.array([env._vg(t) for t in range(T)])
         h = p.dt / p.n_sub

@@ -87,7 +87,9 @@ from cisopt.model.vsc import GridFollowingVSC
 from cisopt.projection.base import OperatingLimits
 from cisopt.region.region import StabilityRegion, load_default_region
 
-__all__ = ["FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage", "grid_thevenin"]
+__all__ = [
+    "FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage", "grid_thevenin", "as_impedance",
+]
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,11 @@ def solve_pcc_voltage(vg: float, P: float, Q: float, X: float | complex) -> floa
         return None
     u = 0.5 * (b + math.sqrt(disc))
     return math.sqrt(u) if u > 0 else None
+
+
+def as_impedance(X: float | complex) -> complex:
+    """The complex impedance of :func:`solve_pcc_voltage`'s ``X`` (a float is ``j X``)."""
+    return X if isinstance(X, complex) else complex(0.0, X)
 
 
 def grid_thevenin(vsc: VSCParams) -> tuple[float | complex, float]:

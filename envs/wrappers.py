@@ -43,7 +43,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cisopt.envs.ess_frequency import solve_pcc_voltage
+from cisopt.envs.ess_frequency import as_impedance, solve_pcc_voltage
 from cisopt.projection import Guarantee, Projector, Status, make_projector
 
 __all__ = ["SafetyFilter"]
@@ -155,8 +155,7 @@ class SafetyFilter(gym.Wrapper):
         X = base._X  # reactance, or complex Thevenin impedance (grid_thevenin)
         p_prev, q_prev = base.last_injection
         # Thevenin source amplitude from the measurement: vg' = vd - Z (P + j Q) / vd
-        vg = float(abs(vd - (X if isinstance(X, complex) else 1j * X)
-                       * complex(p_prev, q_prev) / vd))
+        vg = float(abs(vd - as_impedance(X) * complex(p_prev, q_prev) / vd))
         P, Q = executed
 
         lim = self.projector.limits

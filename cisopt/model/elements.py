@@ -36,6 +36,7 @@ from cisopt.model.params import VSCParams
 from cisopt.types import ComplexArray, FloatArray
 
 __all__ = [
+    "Element",
     "OuterLoop",
     "CurrentReference",
     "DCLink",
@@ -52,8 +53,23 @@ J2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 _I2 = np.eye(2)
 
 
+class Element:
+    """Common part of every element: its parameters and its state names."""
+
+    state_names: tuple[str, ...] = ()
+
+    def __init__(self, params: VSCParams) -> None:
+        """Bind the element to the system parameters it reads."""
+        self.params = params
+
+    @property
+    def n(self) -> int:
+        """Number of the element's states."""
+        return len(self.state_names)
+
+
 # ===================================================================== outer loops
-class OuterLoop:
+class OuterLoop(Element):
     """Produces the current references from its states; the base has none.
 
     Hooks (``x`` are the element's own states, ``ref`` its set-points):
@@ -66,17 +82,6 @@ class OuterLoop:
     * :meth:`linear_rows` — the batched Jacobian of :meth:`dynamics` with
       respect to ``(x, di, dv, de)``.
     """
-
-    state_names: tuple[str, ...] = ()
-
-    def __init__(self, params: VSCParams) -> None:
-        """See the base class."""
-        self.params = params
-
-    @property
-    def n(self) -> int:
-        """Number of states."""
-        return len(self.state_names)
 
     @property
     def G(self) -> FloatArray:  # noqa: N802 - matrix name
@@ -243,25 +248,17 @@ class OuterPQ(OuterLoop):
 
 
 # ===================================================================== networks
-class Network:
+class Network(Element):
     """What lies between the PCC and the stiff grid source ``vg``.
 
-    Hooks: :meth:`steady_state`, :meth:`pcc_voltage`, :meth:`dynamics`,
-    :meth:`close` (batched closed-loop matrices), :meth:`impedance` (the
-    network seen from the PCC, the ``Zg,dq`` of the generalized Nyquist
-    criterion) and :meth:`loop_at_infinity`.
+    Hooks: :meth:`steady_state`, :meth:`close` (batched closed-loop
+    matrices), :meth:`impedance` (the network seen from the PCC, the
+    ``Zg,dq`` of the generalized Nyquist criterion) and
+    :meth:`loop_at_infinity`. A network with states also gives the PCC
+    voltage from them (``pcc_voltage``) and their ``dynamics``; without
+    states the PCC node is algebraic and the model solves it
+    (:meth:`GridFollowingVSC.pcc_voltage`).
     """
-
-    state_names: tuple[str, ...] = ()
-
-    def __init__(self, params: VSCParams) -> None:
-        """See the base class."""
-        self.params = params
-
-    @property
-    def n(self) -> int:
-        """Number of network states."""
-        return len(self.state_names)
 
 
 class InductiveGrid(Network):

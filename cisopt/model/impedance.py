@@ -200,9 +200,9 @@ def _injection_closed(
     voltage injection entering as a grid-source perturbation and the current
     injection at the PCC node.
     """
-    Acl, Bvg, Cv, _ = model.network.close(A, B, C)
+    Acl, Bvg, Cv, Dv = model.network.close(A, B, C)
     if injection == "voltage":
-        Bu, Du = Bvg, np.zeros((A.shape[0], 2, 2))
+        Bu, Du = Bvg, Dv
     else:
         Bu, Du = model.network.current_injection_input(B)
     n, ncl = Acl.shape[0], Acl.shape[1]

@@ -318,7 +318,6 @@ class GridFollowingVSC:
             x[self._sl_del_q] = xd_unit * e0[1]
         if p.feedforward == "filtered":
             x[self._i_vf : self._i_vf + 2] = v0
-        x = x[: self.nx_core]
         x_outer, ref = self.outer.steady_state(v0, i0, e0)
         x_net, vg = self.network.steady_state(v0, i0)
         return SteadyState(
@@ -378,20 +377,22 @@ class GridFollowingVSC:
         ``x`` is the converter state (closed-loop states beyond it are
         ignored), ``ref`` the set-points (:attr:`SteadyState.ref`).
         """
-        nc = self.nx_core
-        iref = self.outer.iref(x[nc : self.nx], ref)
-        return self._terminal_voltage(x[:nc], v, iref)[0] + self.ff_feedthrough * v
+        iref = self._iref(x, ref)
+        return self._terminal_voltage(x[: self.nx_core], v, iref)[0] + self.ff_feedthrough * v
+
+    def _iref(self, x: FloatArray, ref: FloatArray) -> FloatArray:
+        """Current reference from the outer-loop states of the converter state ``x``."""
+        return self.outer.iref(x[self.nx_core : self.nx], ref)
 
     def converter_dynamics(self, x: FloatArray, v: FloatArray, ref: FloatArray) -> FloatArray:
         """``dx/dt`` of the converter for PCC voltage ``v`` (global frame)."""
         p = self.params
-        nc = self.nx_core
-        xo = x[nc : self.nx]
-        iref = self.outer.iref(xo, ref)
-        e_x, dx, _, _ = self._terminal_voltage(x[:nc], v, iref)
+        iref = self._iref(x, ref)
+        e_x, dx, _, _ = self._terminal_voltage(x[: self.nx_core], v, iref)
         e = e_x + self.ff_feedthrough * v
         i = x[0:2]
         dx[0:2] = (e - v - p.Rf * i - p.w0 * p.Lf * (J2 @ i)) / p.Lf
+        xo = x[self.nx_core : self.nx]
         return np.concatenate([dx, self.outer.dynamics(xo, ref, v, i, e)])
 
     def pcc_voltage(
@@ -418,9 +419,7 @@ class GridFollowingVSC:
             return self.network.pcc_voltage(x[self.nx :], i, i_inj)
         c = self.ff_feedthrough
         # e_x does not depend on v (v enters e only through c v); any v will do.
-        nc = self.nx_core
-        iref = self.outer.iref(x[nc : self.nx], ref)
-        e_x, _, _, _ = self._terminal_voltage(x[:nc], _UNIT_D, iref)
+        e_x, _, _, _ = self._terminal_voltage(x[: self.nx_core], _UNIT_D, self._iref(x, ref))
         num = (
             p.Lg * (e_x - p.Rf * i)
             + p.Lf * (vg + p.Rg * (i + i_inj))
