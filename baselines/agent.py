@@ -26,7 +26,7 @@ class AgentController(Controller):
         if isinstance(model, (str, Path)):
             path = Path(model)
             if path.suffix == ".npz":
-                from cisopt.agents.policy import load_policy
+                from cisopt.agents import load_policy
 
                 model = load_policy(path)
             else:
@@ -38,7 +38,7 @@ class AgentController(Controller):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The policy's deterministic action."""
-        from cisopt.agents.policy import Policy
+        from cisopt.agents import Policy
 
         if isinstance(self.model, Policy):
             return self.model(obs)

@@ -1,8 +1,14 @@
 r"""The clairvoyant MPC bound: the whole episode optimized with perfect foresight.
 
-Knowing the disturbance sequence ``dP_t`` and the grid-voltage profile
-``Vg(t)`` of the episode (read from the environment at ``reset``), one
-CasADi/IPOPT problem chooses every (P_t, Q_t) at once:
+**What it is given — more than any real controller.** At ``reset`` it reads
+the environment's hidden truth through its public, documented accessors:
+:meth:`~cisopt.envs.ESSFrequencyEnv.scenario` (the whole episode's
+disturbance sequence ``dP_t``, the grid-voltage profile ``Vg(t)`` and the
+initial SOC) and :attr:`~cisopt.envs.ESSFrequencyEnv.network` (the true
+grid's Thevenin impedance), plus the environment's frequency parameters,
+limits and region. It is a labelled lower bound, not a controller.
+
+One CasADi/IPOPT problem chooses every (P_t, Q_t) at once:
 
 .. math::
 
@@ -59,17 +65,16 @@ class ClairvoyantMPC(Controller):
         self._p_max = self._q_max = 1.0
 
     def reset(self, env: Any) -> None:
-        """Solve the episode's problem from the environment's scenario."""
+        """Solve the episode's problem from the environment's scenario (clairvoyant)."""
         import casadi as ca
-
-        from cisopt.envs.ess_frequency import as_impedance
 
         p, lim = env.params, env.limits
         T = p.episode_steps
-        Z = as_impedance(env._X)
-        dp = np.asarray(env._dp_seq[:T], dtype=float)
-        vg = np.array([env._vg(t) for t in range(T)])
-        h = p.dt / p.n_sub
+        scen = env.scenario()
+        Z = env.network.impedance
+        dp = np.asarray(scen.dp[:T], dtype=float)
+        vg = np.asarray(scen.vg[:T], dtype=float)
+        h = lim.dt / p.n_sub
         a1 = 1.0 - h * p.D / (2.0 * p.H)
         a = a1**p.n_sub
         b = (1.0 - a) / p.D  # sum of the sub-step gains times h/(2H)
@@ -83,13 +88,12 @@ class ClairvoyantMPC(Controller):
         soc = opti.variable(T + 1)
         f = env.region.to_casadi()
         opti.subject_to(df[0] == 0.0)
-        opti.subject_to(soc[0] == env.soc)
+        opti.subject_to(soc[0] == scen.soc0)
         P = pdis - pch
         for t in range(T):
             opti.subject_to(df[t + 1] == a * df[t] + b * (dp[t] + P[t]) / p.s_base)
-            opti.subject_to(soc[t + 1] == soc[t] + (lim.eta_c * pch[t] - pdis[t] / lim.eta_d)
-                            * p.dt / lim.energy)
-            # |v^2 - Z S| = vg v with Z S = a + j b (envs.solve_pcc_voltage)
+            opti.subject_to(soc[t + 1] == soc[t] + lim.soc_change(pdis[t], pch[t]))
+            # |v^2 - Z S| = vg v with Z S = a + j b (cisopt.model.solve_pcc_voltage)
             za = Z.real * P[t] - Z.imag * q[t]
             zb = Z.real * q[t] + Z.imag * P[t]
             opti.subject_to((v[t] ** 2 - za) ** 2 + zb**2 == vg[t] ** 2 * v[t] ** 2)
@@ -108,7 +112,7 @@ class ClairvoyantMPC(Controller):
         opti.subject_to(opti.bounded(lim.soc_min, soc, lim.soc_max))
         opti.minimize(ca.sum1(s) + 1e-9 * ca.sumsqr(pdis + pch))
         opti.set_initial(v, vg)
-        opti.set_initial(soc, env.soc)
+        opti.set_initial(soc, scen.soc0)
         opti.set_initial(pdis, 0.0)
         opti.set_initial(pch, 0.0)
         opti.set_initial(q, 0.0)

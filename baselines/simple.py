@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.baselines.base import Controller
+from cisopt.envs import vd_from_obs
 from cisopt.errors import InvalidParameterError
 
 __all__ = ["NoESS", "Droop"]
@@ -72,7 +73,7 @@ class Droop(Controller):
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Droop action from the observation (df in Hz at index 2, scaled vd at 3)."""
         df = float(obs[2])
-        vd = 150.0 + 50.0 * float(obs[3])
+        vd = float(vd_from_obs(np.asarray(obs, dtype=float)))
         P = -self.k_p * df
         Q = self.k_q * (vd - self.v_ref)
         return np.clip(np.array([P / self.p_max, Q / self.q_max], dtype=np.float32), -1.0, 1.0)

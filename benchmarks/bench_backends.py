@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from cisopt.compare import CompareConfig, comparable_rows, compare
+from cisopt.benchmark import CompareConfig, comparable_rows, compare
 
 
 def main() -> None:

@@ -14,7 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cisopt.model.shape import plot_shapes, slice_shape
+from cisopt.model import slice_shape
+from cisopt.model.plot import plot_shapes
 from cisopt.model.systems import SYSTEMS, system_params
 
 

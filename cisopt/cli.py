@@ -25,15 +25,12 @@ __all__ = ["main", "read_operating_points"]
 
 # ---------------------------------------------------------------- helpers
 def _add_system_option(p: argparse.ArgumentParser, *, default: str | None = "paper") -> None:
-    from cisopt.model.systems import DEFAULT_SYSTEM, SYSTEMS
+    from cisopt.model import SYSTEMS
 
     p.add_argument(
-        "--system",
-        default=default,
-        choices=list(SYSTEMS),
-        help="benchmark system preset (cisopt.model.systems): "
-        + "; ".join(f"{k}: {v[0]}" for k, v in SYSTEMS.items())
-        + f" (default {DEFAULT_SYSTEM})",
+        "--system", default=default, choices=list(SYSTEMS), metavar="NAME",
+        help=f"benchmark system preset: {', '.join(SYSTEMS)} (default "
+        f"{default or 'the configured one, else paper'}; the README's Benchmark systems)",
     )
 
 
@@ -49,8 +46,33 @@ def _add_param_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_model_option(p: argparse.ArgumentParser, what: str = "") -> None:
+    p.add_argument("--model", help=f"region model file{what} (default: the one shipped for "
+                   "--system)")
+
+
+def _add_point_options(p: argparse.ArgumentParser, *, required: bool = False,
+                       what: str = "of one point") -> None:
+    p.add_argument("--vd", type=float, required=required,
+                   help=f"PCC d-axis voltage (V, peak phase) {what}")
+    p.add_argument("--id", type=float, required=required, help=f"d-axis current (A) {what}")
+    p.add_argument("--iq", type=float, required=required, help=f"q-axis current (A) {what}")
+
+
+def _add_backend_options(p: argparse.ArgumentParser, *, default: str | None,
+                         jobs_default: int | None) -> None:
+    from cisopt.parallel import BACKENDS
+
+    p.add_argument("--backend", choices=BACKENDS, default=default,
+                   help="where the independent cells run: serial, joblib (one process per "
+                   f"core) or ray (default {default or 'joblib'})")
+    p.add_argument("--address", help="Ray cluster address (default: a local instance)")
+    p.add_argument("--jobs", type=int, default=jobs_default,
+                   help="joblib workers (default: all cores)")
+
+
 def _params(args: argparse.Namespace):
-    from cisopt.model.systems import system_params
+    from cisopt.model import system_params
 
     return system_params(getattr(args, "system", "paper"), args.param)
 
@@ -62,7 +84,7 @@ def read_operating_points(path: str | Path) -> tuple[list[dict[str, str]], list[
     that is not a finite number, raises :class:`~cisopt.errors.InputFileError`
     naming the file, the row and the column; nothing is dropped.
     """
-    from cisopt.model.vsc import as_operating_points
+    from cisopt.model import as_operating_points
 
     path = Path(path)
     if not path.is_file():
@@ -142,27 +164,20 @@ class _Progress:
 
 # ------------------------------------------------------------------ verbs
 def _load_region(args: argparse.Namespace, params):
-    from cisopt.region.region import StabilityRegion, default_region_path
+    from cisopt.region import StabilityRegion, default_region_path
 
     path = args.model or default_region_path(params)
     return StabilityRegion.load(path, params)
 
 
 def _label(ops, args, params):
-    from cisopt.model.labels import LabelResult, label
-    from cisopt.model.vsc import as_operating_points
+    from cisopt.model import label
 
     if args.method != "dnn2":
-        if args.model is not None:
-            raise InputFileError("--model applies to --method dnn2 only")
+        if args.model is not None or args.tau is not None:
+            raise InputFileError("--model and --tau apply to --method dnn2 only")
         return label(ops, args.method, params)
-    region = _load_region(args, params)
-    ops = as_operating_points(ops)
-    tau = region.tau if args.tau is None else args.tau
-    z = region.logit(ops)
-    p = region.probability(ops)
-    lt = float(np.log(tau / (1 - tau)))
-    return LabelResult("dnn2", ops, z >= lt, z - lt, {"probability": p})
+    return label(ops, "dnn2", params, region=_load_region(args, params), tau=args.tau)
 
 
 def _points_from_args(args: argparse.Namespace):
@@ -229,7 +244,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
 
 def _cmd_scan(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest
-    from cisopt.model.scan import get_grid, run_scan, save_scan, scan_config
+    from cisopt.model import get_grid, run_scan, save_scan, scan_config
 
     params = _params(args)
     grid = get_grid(args.grid).with_axes(vd=args.vd, id=args.id, iq=args.iq, fp=args.fp)
@@ -255,7 +270,7 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
 def _cmd_train_region(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest
-    from cisopt.region.pipeline import RegionTrainConfig, train_region
+    from cisopt.region import RegionTrainConfig, train_region
 
     params = _params(args)
     cfg = RegionTrainConfig.from_toml(args.config) if args.config else RegionTrainConfig()
@@ -279,77 +294,10 @@ def _cmd_train_region(args: argparse.Namespace) -> int:
 
 
 def _print_region_metrics(region) -> None:
-    m = region.metadata.get("metrics", {})
-    ev = m.get("evaluation", {})
-    cal = m.get("calibration", {})
-    print(f"tau = {region.tau:.6g} (calibrated: no truly unstable calibration point "
-          "at or above it)")
-    if cal:
-        print(f"calibration ({cal['n']} uniform + {cal.get('n_boundary', 0)} boundary points): "
-              "stable share given up "
-              f"{100 * cal['stable_share_given_up']:.3f} % at tau vs "
-              f"{100 * cal['stable_share_given_up_at_0.5']:.3f} % at 0.5")
-        fal = cal.get("falsification")
-        if fal:
-            found = ", ".join(str(r["unstable"]) for r in fal["rounds"])
-            print(f"falsification on the learned boundary ({fal['n_points_per_round']} points "
-                  f"per round): truly unstable found per round {found}; tau "
-                  f"{fal['tau_in']:.6g} -> {fal['tau_out']:.6g}")
-    for key in ("at_tau", "at_0.5"):
-        r = ev.get(key)
-        if not r:
-            continue
-        where = "at tau" if key == "at_tau" else "at 0.5"
-        print(f"evaluation {where} "
-              f"({r['n']} uniform held-out points, eigenvalue truth): accuracy "
-              f"{100 * r['accuracy']:.3f} %, ROC AUC {r['roc_auc']:.6f}, AP "
-              f"{r['average_precision']:.6f}, false-safe {100 * r['false_safe_rate']:.3f} % of "
-              f"unstable ({100 * r['false_safe_share']:.3f} % of all), band |margin| < "
-              f"{ev.get('band_margin_per_s')} 1/s: {r.get('band_n', 0)} points, accuracy "
-              f"{100 * r.get('band_accuracy', float('nan')):.2f} %, false-safe "
-              f"{100 * r.get('band_false_safe_rate', float('nan')):.2f} %")
-    be = m.get("boundary_evaluation")
-    if be:
-        print(f"held-out points within ~0.05 A of the true boundary ({be['n']}, "
-              f"{be['n_unstable']} unstable): false-safe "
-              f"{100 * be['false_safe_rate_at_tau']:.3f} % of unstable at tau "
-              f"({100 * be['false_safe_rate_at_0.5']:.3f} % at 0.5)")
-    d1 = m.get("dnn1")
-    if d1:
-        print("DNN1 (held-out scan points): |Z| rel. error median "
-              f"{100 * d1['mag_rel_err_median']:.2f} %, p95 {100 * d1['mag_rel_err_p95']:.2f} %; "
-              f"phase error median {d1['phase_err_deg_median']:.2f} deg, "
-              f"p95 {d1['phase_err_deg_p95']:.2f} deg")
-    lab = m.get("dnn1_gnc_labels")
-    if lab:
-        print(f"paper's labels (GNC on DNN1) vs eigenvalues ({lab['n']} points): agreement "
-              f"{100 * lab['agreement']:.2f} %, false-safe {100 * lab['false_safe_share']:.2f} %, "
-              f"false-unsafe {100 * lab['false_unsafe_share']:.2f} %")
-    t = region.metadata.get("timings")
-    if t:
-        print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in t.items()))
+    from cisopt.region import metrics_lines
 
-
-def _slice_projections(region, vds, methods):
-    """Three tentative unstable points per slice and each method's projection."""
-    from cisopt.model.stability import eigen_stability
-    from cisopt.projection import make_projector
-
-    raw = []
-    for vd in vds:
-        # truly unstable points: the paper's corner (high id, negative iq), then the
-        # islands and far boundaries of the other presets
-        cand = np.array([(vd, 18.0, -8.7), (vd, 16.0, -16.0), (vd, 19.0, 4.0), (vd, 8.0, -18.0),
-                         (vd, 3.0, -12.0), (vd, -12.0, 16.0), (vd, 0.0, -9.0),
-                         (vd, -18.0, -18.0)])
-        bad = cand[~eigen_stability(cand, region.params).stable]
-        raw.append(bad[:3])
-    raw = np.concatenate(raw)
-    out = {}
-    for m in methods:
-        p = make_projector(m, region=region)
-        out[m] = (raw, p.project_currents(raw).op)
-    return out
+    for line in metrics_lines(region):
+        print(line)
 
 
 def _cmd_region(args: argparse.Namespace) -> int:
@@ -357,23 +305,21 @@ def _cmd_region(args: argparse.Namespace) -> int:
     region = _load_region(args, params)
     _print_region_metrics(region)
     if args.plot:
+        from cisopt.model import load_scan
+        from cisopt.projection import slice_projections
         from cisopt.region.plot import plot_slices
 
-        scan_ops = None
-        if args.scan:
-            from cisopt.model.scan import load_scan
-
-            scan_ops = load_scan(args.scan).ops
+        scan_ops = load_scan(args.scan).ops if args.scan else None
         projections = None
         if args.projections is not None:
-            projections = _slice_projections(region, args.vd,
-                                             args.projections or ["bisection", "nlp", "qp",
-                                                                  "oracle"])
+            projections = slice_projections(region, args.vd,
+                                            args.projections or ["bisection", "nlp", "qp",
+                                                                 "oracle"])
         path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
                            projections=projections)
         print(f"wrote {path}", file=sys.stderr)
     if args.roc:
-        from cisopt.region.pipeline import RegionTrainConfig, evaluation_set
+        from cisopt.region import RegionTrainConfig, evaluation_set
         from cisopt.region.plot import plot_roc_pr
 
         cfg = RegionTrainConfig.from_dict(region.metadata.get("config", {}))
@@ -423,7 +369,7 @@ def _cmd_project(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest, write_sidecar
-    from cisopt.projection.bench import bench_projection, format_table, rows_to_dicts
+    from cisopt.projection import bench_projection, format_table, rows_to_dicts
 
     params = _params(args)
     region = _load_region(args, params)
@@ -465,7 +411,7 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from cisopt.compare import QUICK, CompareConfig, compare, with_overrides
+    from cisopt.benchmark import QUICK, CompareConfig, compare, with_overrides
 
     base = CompareConfig.from_toml(args.config) if args.config else CompareConfig()
     if args.quick:
@@ -494,8 +440,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from cisopt.model.simulate import plot_simulation, simulate
-    from cisopt.model.stability import eigen_stability
+    from cisopt.model import eigen_stability, simulate
+    from cisopt.model.plot import plot_simulation
 
     params = _params(args)
     op = (args.vd, args.id, args.iq)
@@ -519,49 +465,35 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``cisopt`` (one subparser per verb)."""
-    from cisopt.model.labels import LABEL_METHODS
-    from cisopt.model.scan import GRID_PRESETS
-
-    parser = argparse.ArgumentParser(
-        prog="cisopt",
-        description="Converter-grid interaction stability: model, labels, scans, regions.",
-    )
-    from cisopt import __version__
-
-    parser.add_argument("--version", action="version", version=f"cisopt {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-
-    from cisopt.compare import CONTROLLERS
-    from cisopt.parallel import BACKENDS
+def _parser_compare(sub) -> None:
+    from cisopt.benchmark import CONTROLLERS, DEFAULT_CONTROLLERS
 
     p = sub.add_parser(
         "compare",
         help="the benchmark: every controller and safety filter on the same scenarios",
         description="Run every controller (no ESS, droop, droop + filter, TD3 without a "
         "stability filter, Safe-TD3 with each projector, the eigenvalue-oracle filter, the "
-        "clairvoyant MPC bound) over the seeded evaluation episodes; print the summary table "
-        "and write results.csv, summary.csv, summary.json, manifest.json and the figures.",
+        "clairvoyant MPC bound, and any plug-in controller) over the seeded evaluation "
+        "episodes; print the summary table and write results.csv, summary.csv, summary.json, "
+        "manifest.json and the figures.",
     )
     p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), metavar="NAME",
-                   help=f"controllers to run (default: all): {', '.join(CONTROLLERS)}")
+                   help=f"controllers to run (default: {', '.join(DEFAULT_CONTROLLERS)}); "
+                   f"registered: {', '.join(CONTROLLERS)}")
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 20)")
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 1000)")
     p.add_argument("--output", default="compare-results",
                    help="output folder (default ./compare-results)")
     p.add_argument("--config", help="TOML file with a [compare] table (CompareConfig fields)")
     p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
-    p.add_argument("--backend", choices=BACKENDS,
-                   help="serial, joblib (default: one process per core) or ray")
-    p.add_argument("--address", help="Ray cluster address (default: a local instance)")
-    p.add_argument("--jobs", type=int, help="joblib workers (default: all cores)")
+    _add_backend_options(p, default=None, jobs_default=None)
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     _add_system_option(p, default=None)
-    p.add_argument("--model", help="region model file for --system (default: the shipped one)")
+    _add_model_option(p)
     p.set_defaults(func=_cmd_compare)
 
+
+def _parser_simulate(sub) -> None:
     p = sub.add_parser(
         "simulate",
         help="nonlinear time-domain response at one operating point (the paper's Fig. 12)",
@@ -569,9 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
         "current kick at (vd, id, iq): prints the fitted growth rate beside the rightmost "
         "eigenvalue; --plot draws the three-phase PCC voltage and converter current.",
     )
-    p.add_argument("--vd", type=float, required=True, help="PCC d-axis voltage (V, peak phase)")
-    p.add_argument("--id", type=float, required=True, help="d-axis current (A)")
-    p.add_argument("--iq", type=float, required=True, help="q-axis current (A)")
+    _add_point_options(p, required=True, what="of the operating point")
     p.add_argument("--seconds", type=float, default=2.0, help="simulated time (s, default 2)")
     p.add_argument("--kick", type=float, default=0.0,
                    help="initial d-axis current kick (A, default 0)")
@@ -581,34 +511,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_option(p)
     p.set_defaults(func=_cmd_simulate)
 
+
+def _parser_label(sub) -> None:
+    from cisopt.model import LABEL_METHODS
+
     p = sub.add_parser(
         "label",
         help="label operating points stable/unstable",
         description="Label operating points (vd, id, iq) by closed-loop eigenvalues "
-        "(ground truth), the full generalized Nyquist criterion, or the paper's "
-        "band-limited GNC (1-100 Hz). Output adds `stable` (0/1) and `margin` "
-        "(positive on the stable side).",
+        "(ground truth), the full generalized Nyquist criterion, the paper's "
+        "band-limited GNC (1-100 Hz), the learned region (dnn2) or a plug-in method. "
+        "Output adds `stable` (0/1) and `margin` (positive on the stable side).",
     )
     p.add_argument("--input", help="CSV with columns vd,id,iq (V, A, A)")
     p.add_argument("--output", help="output CSV (default: stdout); a manifest is written beside it")
-    p.add_argument("--vd", type=float, help="PCC d-axis voltage (V, peak phase) of one point")
-    p.add_argument("--id", type=float, help="d-axis current (A) of one point")
-    p.add_argument("--iq", type=float, help="q-axis current (A) of one point")
-    p.add_argument("--method", choices=(*LABEL_METHODS, "dnn2"), default="eigen",
-                   help="label method (default: eigen); dnn2 uses the learned region")
-    p.add_argument("--model", help="region model file for --method dnn2 (default: the shipped one)")
+    _add_point_options(p)
+    p.add_argument("--method", choices=list(LABEL_METHODS), default="eigen",
+                   help="label method (default: eigen); dnn2 uses the learned region; "
+                   f"registered: {', '.join(LABEL_METHODS)}")
+    _add_model_option(p, " for --method dnn2")
     p.add_argument("--tau", type=float, help="threshold for --method dnn2 (default: the model's)")
     p.add_argument("--json", action="store_true", help="print a single point's result as JSON")
     _add_param_option(p)
     p.set_defaults(func=_cmd_label)
+
+
+def _parser_scan(sub) -> None:
+    from cisopt.model import GRID_PRESETS, IMPEDANCE_METHODS
 
     p = sub.add_parser(
         "scan",
         help="multi-operating-point impedance scan (the MOP dataset)",
         description="Scan the converter's dq impedance Zdq(o, fp), measured by two "
         "independent injections or analytically, over an operating grid x perturbation "
-        "frequencies, "
-        "with eigenvalue and full-GNC labels. Writes .npz (default) or tidy .csv.",
+        "frequencies, with eigenvalue and full-GNC labels. Writes .npz (default) or tidy .csv.",
     )
     p.add_argument("--output", required=True, help="output file (.npz or .csv)")
     p.add_argument("--grid", default="paper-count", choices=sorted(GRID_PRESETS),
@@ -618,17 +554,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "--id=-20:20:1 when START is negative")
     p.add_argument("--iq", help="override the iq axis, START:STOP:STEP (A), e.g. --iq=-20:20:1")
     p.add_argument("--fp", help="override the frequency axis, START:STOP:STEP (Hz)")
-    p.add_argument("--impedance", choices=("analytic", "injection"), default="analytic",
+    p.add_argument("--impedance", choices=tuple(IMPEDANCE_METHODS), default="analytic",
                    help="how Zdq is obtained: analytic from the linear model (default, exact) "
                    "or two voltage injections into the closed system (the paper's "
                    "measurement; equal up to round-off)")
     _add_param_option(p)
-    p.add_argument("--backend", choices=BACKENDS, default="serial",
-                   help="where the chunks of points run: serial (default), joblib, ray")
-    p.add_argument("--address", help="Ray cluster address (default: a local instance)")
-    p.add_argument("--jobs", type=int, default=-1, help="joblib workers (default: all cores)")
+    _add_backend_options(p, default="serial", jobs_default=-1)
     p.set_defaults(func=_cmd_scan)
 
+
+def _parser_train_region(sub) -> None:
     p = sub.add_parser(
         "train-region",
         help="train DNN1 and DNN2 and save a stability region model",
@@ -641,6 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_option(p)
     p.set_defaults(func=_cmd_train_region)
 
+
+def _parser_region(sub) -> None:
+    from cisopt.region.plot import PAPER_SLICES
+
     p = sub.add_parser(
         "region",
         help="show a region model's metrics; draw its slices and ROC/PR curves",
@@ -648,10 +587,8 @@ def build_parser() -> argparse.ArgumentParser:
         "slices with the learned and the true boundary; --roc draws ROC and PR curves "
         "on the held-out evaluation set.",
     )
-    p.add_argument("--model", help="region model file (default: the shipped one)")
+    _add_model_option(p)
     p.add_argument("--plot", help="PNG file for the (id, iq) slices")
-    from cisopt.region.plot import PAPER_SLICES
-
     p.add_argument("--vd", type=float, nargs="+", default=list(PAPER_SLICES),
                    help="slice voltages (V; default: the paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
@@ -662,6 +599,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_option(p)
     p.set_defaults(func=_cmd_region)
 
+
+def _parser_project(sub) -> None:
     from cisopt.projection import PROJECTORS
 
     p = sub.add_parser(
@@ -671,16 +610,19 @@ def build_parser() -> argparse.ArgumentParser:
         "with one method. Output columns vd,id_raw,iq_raw,id,iq,status,distance,evals,time_us "
         "(+ reason of any fallback).",
     )
-    p.add_argument("--method", required=True, choices=PROJECTORS)
-    p.add_argument("--vd", type=float, help="measured PCC d-axis voltage (V)")
-    p.add_argument("--id", type=float, help="tentative d-axis current (A)")
-    p.add_argument("--iq", type=float, help="tentative q-axis current (A)")
+    p.add_argument("--method", required=True, choices=list(PROJECTORS),
+                   help=f"projection method: {', '.join(PROJECTORS)}")
+    _add_point_options(p, what="(measured vd; tentative currents)")
     p.add_argument("--input", help="CSV with columns vd,id,iq")
     p.add_argument("--output", help="output CSV (default: stdout)")
     p.add_argument("--tau", type=float, help="threshold of S_tau (default: the model's)")
-    p.add_argument("--model", help="region model file (default: the shipped one)")
+    _add_model_option(p)
     _add_param_option(p)
     p.set_defaults(func=_cmd_project)
+
+
+def _parser_train_agent(sub) -> None:
+    from cisopt.projection import PROJECTORS
 
     p = sub.add_parser(
         "train-agent",
@@ -688,11 +630,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train Safe-TD3 (LayerNorm 400-300 actor and twin critics, prioritized "
         "replay of executed actions, decaying exploration noise) in cisopt/ESSFrequency-v0 "
         "behind the chosen projector ('none' trains unfiltered). Writes model.zip, "
-        "training_log.csv (episode return, max and mean |df|) and manifest.json.",
+        "policy.npz (the actor, what compare loads), training_log.csv (episode return, max and "
+        "mean |df|) and manifest.json. The shipped agents used --steps 40000 "
+        "--region-penalty 1.",
     )
-    p.add_argument("--projector", default="bisection", choices=PROJECTORS)
-    p.add_argument("--steps", type=int, default=20_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--projector", default="bisection", choices=list(PROJECTORS),
+                   help="projector of the safety filter it trains behind (default bisection; "
+                   "limits: the paper's Case 1; none: unfiltered)")
+    p.add_argument("--steps", type=int, default=20_000,
+                   help="environment steps (default 20000; the shipped agents: 40000)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the environment, the networks and the noise (default 0)")
     p.add_argument("--output", default="agent", help="output folder (default ./agent)")
     p.add_argument("--p-only", action="store_true", help="act on P only (Q = 0)")
     p.add_argument("--gamma", type=float, default=0.99, help="discount (Table II: 0.99)")
@@ -701,10 +649,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learning-rate", type=float, default=1e-4,
                    help="Adam learning rate (Table II: 1e-4)")
     _add_system_option(p)
-    p.add_argument("--model", help="region model file for --system (default: the shipped one)")
+    _add_model_option(p)
     p.add_argument("--region-penalty", type=float, default=0.0,
-                   help="weight of the region-aware actor-loss term (default 0: the paper's)")
+                   help="weight of the region-aware actor-loss term (default 0: the paper's "
+                   "loss; the shipped agents: 1)")
     p.set_defaults(func=_cmd_train_agent)
+
+
+def _parser_bench(sub) -> None:
+    from cisopt.projection import PROJECTORS
 
     p = sub.add_parser("bench", help="benchmarks (bench projection)",
                        description="Benchmarks that print their figures.")
@@ -718,16 +671,37 @@ def build_parser() -> argparse.ArgumentParser:
         "DNN2 evaluations, fallbacks.",
     )
     b.add_argument("--n", type=int, default=10_000, help="tentative actions (default 10000)")
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=PROJECTORS)
+    b.add_argument("--seed", type=int, default=0,
+                   help="seed of the tentative actions and measured voltages (default 0)")
+    b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=list(PROJECTORS),
+                   metavar="METHOD",
+                   help=f"projectors to run (default: all registered: {', '.join(PROJECTORS)})")
     b.add_argument("--oracle-n", type=int, default=200,
                    help="actions for the slow oracle (default 200)")
     b.add_argument("--multistart", action="store_true",
                    help="add nlp and qp rows with a second start from the bisection answer")
     b.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")
-    b.add_argument("--model", help="region model file (default: the shipped one)")
+    _add_model_option(b)
     _add_param_option(b)
     b.set_defaults(func=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``cisopt`` (one subparser per verb; choices from the registries)."""
+    from cisopt import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="cisopt",
+        description="Converter-grid interaction stability: model, labels, scans, regions, "
+        "projections, agents and the benchmark.",
+    )
+    parser.add_argument("--version", action="version", version=f"cisopt {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for add in (_parser_compare, _parser_simulate, _parser_label, _parser_scan,
+                _parser_train_region, _parser_region, _parser_project, _parser_train_agent,
+                _parser_bench):
+        add(sub)
     return parser
 
 

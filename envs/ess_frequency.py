@@ -19,14 +19,16 @@ paper's sign of ``P_ESS`` everywhere else (``P = P_dis - P_ch``, eqs. 3-7).
 *ESS* (eqs. 3-10): ``P = P_dis - P_ch`` with ``P_dis = max(P, 0)``,
 ``P_ch = max(-P, 0)``; ``SOC_{t+1} = SOC_t + (eta_c P_ch - P_dis / eta_d) dt / E``.
 The battery cannot leave ``[SOC_min, SOC_max]``: power beyond what the SOC
-allows is not delivered (and flagged).
+allows is not delivered (and flagged). The battery and the decision
+interval ``dt`` are one model, :class:`cisopt.model.OperatingLimits`
+(the projectors' SOC bound uses the same).
 
 *PCC voltage.* The grid source amplitude ``Vg(t)`` follows an exogenous,
 seeded profile; the PCC voltage then follows from the converter's own
-injection through ``Lg`` (``v = vg + j w0 Lg i`` with ``i = (P + jQ)/vd`` in
-the PLL frame, paper convention ``Q = vd iq``):
+injection through the network's Thevenin equivalent
+(:func:`cisopt.model.solve_pcc_voltage`; for the paper's grid
 ``(vd^2 + X Q)^2 + (X P)^2 = Vg^2 vd^2``, ``X = w0 Lg``, the high-voltage
-root. The *measured* vd that the agent and the filter see at step t is the
+root). The *measured* vd that the agent and the filter see at step t is the
 circuit's answer with the previous action; the operating point that
 actually occurs after the action is computed again from the circuit with
 the executed action. No real root means voltage collapse: the episode
@@ -50,6 +52,7 @@ index  quantity                                scaling
 1      disturbance dP_t (W)                    ``/ dp_scale``
 2      frequency deviation df_t (Hz)           ``/ 1 Hz``
 3      measured vd (V)                         ``(vd - 150 V) / 50 V``
+                                               (:func:`vd_from_obs` inverts it)
 4      Q_ESS of the last step (var)            ``/ Qmax``
 5      estimated margin m_hat(o_t)             ``tanh((logit - logit tau) / 5)``
 =====  ======================================  ===========================
@@ -68,6 +71,14 @@ SOC, and a flag for each violated constraint.
 
 All randomness (disturbances, grid-voltage profile, initial SOC) comes from
 ``reset(seed=...)`` through ``self.np_random``.
+
+*What may be read.* A controller or filter uses the observation, the
+:class:`~cisopt.envs.interface.Measurement` of :meth:`ESSFrequencyEnv.measure`
+and the power conversion (:class:`~cisopt.envs.interface.ConverterPort`).
+The episode's hidden truth — :meth:`ESSFrequencyEnv.scenario` (the
+disturbances and grid voltage ahead) and :attr:`ESSFrequencyEnv.network`
+(the true grid's Thevenin equivalent) — is public only for the clairvoyant
+MPC bound and for tests.
 """
 
 from __future__ import annotations
@@ -80,16 +91,36 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from cisopt.envs.interface import Measurement
 from cisopt.errors import InvalidParameterError, did_you_mean
-from cisopt.model.params import VSCParams
-from cisopt.model.stability import eigen_stability
-from cisopt.model.vsc import GridFollowingVSC
-from cisopt.projection.base import OperatingLimits
-from cisopt.region.region import StabilityRegion, load_default_region
+from cisopt.model import (
+    GridFollowingVSC,
+    OperatingLimits,
+    Thevenin,
+    VSCParams,
+    eigen_stability,
+    grid_thevenin,
+    operating_point,
+)
+from cisopt.region import StabilityRegion, load_default_region
 
 __all__ = [
-    "FrequencyParams", "ESSFrequencyEnv", "solve_pcc_voltage", "grid_thevenin", "as_impedance",
+    "FrequencyParams", "ESSFrequencyEnv", "Scenario", "VD_OBS_OFFSET", "VD_OBS_SCALE",
+    "vd_from_obs",
 ]
+
+#: Observation index 3 is ``(vd - VD_OBS_OFFSET) / VD_OBS_SCALE`` (V).
+VD_OBS_OFFSET = 150.0
+VD_OBS_SCALE = 50.0
+
+
+def vd_from_obs(obs: Any, index: int = 3) -> Any:
+    """The measured vd (V) held in an observation (numpy array or torch tensor).
+
+    The one inverse of the observation's vd scaling (row ``index`` of the
+    last axis).
+    """
+    return VD_OBS_OFFSET + VD_OBS_SCALE * obs[..., index]
 
 
 @dataclass(frozen=True)
@@ -101,8 +132,8 @@ class FrequencyParams:
         f0: Nominal frequency (Hz).
         H: Inertia constant (s).
         D: Damping (per unit power per unit frequency).
-        dt: Decision interval (s).
-        n_sub: Sub-steps of the swing equation within a decision interval.
+        n_sub: Sub-steps of the swing equation within a decision interval
+            (the interval itself is the battery's ``OperatingLimits.dt``).
         episode_steps: Decision steps per episode.
         step_prob: Probability that a new load step starts at a decision step.
         step_max: Largest load-step magnitude (W).
@@ -120,14 +151,14 @@ class FrequencyParams:
 
     The defaults are calibrated so that with no ESS the maximum |df| over
     the standard 50-step evaluation episode is about 0.73 Hz (the paper's
-    base case, 0.7338 Hz); `python benchmarks/bench_env.py` prints it.
+    base case, 0.7338 Hz); ``cisopt compare --controllers no-ess`` prints it
+    (0.7311 Hz on the 20 evaluation episodes).
     """
 
     s_base: float = 60e3
     f0: float = 50.0
     H: float = 2.5
     D: float = 5.0
-    dt: float = 1.0
     n_sub: int = 100
     episode_steps: int = 50
     step_prob: float = 0.3
@@ -152,53 +183,25 @@ class FrequencyParams:
                 continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InvalidParameterError(f"{f.name} must be a finite number >= 0; got {v!r}")
-        for name in ("s_base", "f0", "H", "D", "dt", "n_sub", "episode_steps", "vg_nominal"):
+        for name in ("s_base", "f0", "H", "D", "n_sub", "episode_steps", "vg_nominal"):
             if getattr(self, name) <= 0:
                 raise InvalidParameterError(f"{name} must be > 0; got {getattr(self, name)!r}")
 
 
-def solve_pcc_voltage(vg: float, P: float, Q: float, X: float | complex) -> float | None:
-    """PCC d-axis voltage for grid amplitude ``vg`` and injection (P, Q) through ``X``.
+@dataclass(frozen=True)
+class Scenario:
+    """The episode's exogenous truth, drawn at ``reset``: hidden from causal controllers.
 
-    ``X`` is the grid reactance (Ohm) or, complex, the Thevenin impedance
-    ``Z`` seen from the PCC (then ``vg`` is the Thevenin source amplitude).
-    With ``v = vg' + Z i`` and ``i = (P + j Q) / vd`` (paper convention,
-    q axis leading) ``|vd^2 - Z (P + j Q)| = vg vd``; with ``Z S = a + j b``
-    this is ``(vd^2 - a)^2 + b^2 = vg^2 vd^2`` — for ``Z = j X``,
-    ``(vd^2 + X Q)^2 + (X P)^2 = vg^2 vd^2``. Returns the high-voltage root;
-    ``None`` when no operating point exists (voltage collapse).
+    Attributes:
+        dp: Net generation surplus without the ESS per decision step (W),
+            ``episode_steps + 1`` values.
+        vg: Thevenin source amplitude behind the network per decision step (V).
+        soc0: Initial state of charge.
     """
-    if isinstance(X, complex):
-        zs = X * complex(P, Q)
-        b = vg * vg + 2.0 * zs.real
-        disc = b * b - 4.0 * abs(zs) ** 2
-    else:
-        b = vg * vg - 2.0 * X * Q
-        disc = b * b - 4.0 * X * X * (P * P + Q * Q)
-    if b <= 0.0 or disc < 0.0:
-        return None
-    u = 0.5 * (b + math.sqrt(disc))
-    return math.sqrt(u) if u > 0 else None
 
-
-def as_impedance(X: float | complex) -> complex:
-    """The complex impedance of :func:`solve_pcc_voltage`'s ``X`` (a float is ``j X``)."""
-    return X if isinstance(X, complex) else complex(0.0, X)
-
-
-def grid_thevenin(vsc: VSCParams) -> tuple[float | complex, float]:
-    """``(Z, k)``: the network seen from the PCC at the fundamental, and ``|vg'| / |vg|``.
-
-    The paper's grid is the reactance ``Z = w0 Lg`` (a float, ``k = 1``);
-    with ``Rg > 0`` or the LCL filter's damped capacitor (``Zc = Rd +
-    1/(j w0 Cf)``) it is the complex ``Z = Zg || Zc`` of the Thevenin
-    equivalent, whose source is ``vg Zc / (Zg + Zc)``.
-    """
-    zg = complex(vsc.Rg, vsc.w0 * vsc.Lg)
-    if not vsc.lcl:
-        return (vsc.w0 * vsc.Lg, 1.0) if vsc.Rg == 0.0 else (zg, 1.0)
-    zc = complex(vsc.Rd, -1.0 / (vsc.w0 * vsc.Cf))
-    return zg * zc / (zg + zc), abs(zc / (zg + zc))
+    dp: np.ndarray
+    vg: np.ndarray
+    soc0: float
 
 
 class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -207,7 +210,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
     Args:
         params: Frequency and disturbance parameters.
         vsc: Converter and grid parameters (ground truth and Lg).
-        limits: Operating limits (Pmax, Qmax, imax, SOC, vd range).
+        limits: Operating limits and battery (Pmax, Qmax, imax, SOC, vd range, dt).
         region: The learned stability region for the observed margin.
         p_only: Act on P only (Q = 0).
 
@@ -233,6 +236,10 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         if overrides:
             names = [f.name for f in fields(FrequencyParams)]
             for k in overrides:
+                if k == "dt":
+                    raise InvalidParameterError(
+                        "dt is the battery's decision interval, one parameter for the "
+                        "environment and the projectors: pass limits=OperatingLimits(dt=...)")
                 if k not in names:
                     raise InvalidParameterError(
                         f"unknown environment parameter {k!r}{did_you_mean(k, names)}"
@@ -244,13 +251,13 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self.region = region or load_default_region(self.vsc)
         self.p_only = bool(p_only)
         self._model = GridFollowingVSC(self.vsc)
-        # the network seen from the PCC: reactance or Thevenin impedance, source ratio
-        self._X, self._k_th = grid_thevenin(self.vsc)
+        # the true network seen from the PCC: reactance or Thevenin impedance, source ratio
+        self._network = grid_thevenin(self.vsc)
         self.action_space = spaces.Box(-1.0, 1.0, (1 if self.p_only else 2,), dtype=np.float32)
         self.observation_space = spaces.Box(-10.0, 10.0, (6,), dtype=np.float32)
         self._t = 0
 
-    # ----------------------------------------------------------- helpers
+    # ------------------------------------------------ power <-> action
     def action_to_power(self, action: np.ndarray) -> tuple[float, float]:
         """Normalized action -> (P in W, Q in var), clipped to the action box."""
         a = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
@@ -263,6 +270,15 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         a = [P / self.limits.p_max] if self.p_only else [P / self.limits.p_max,
                                                           Q / self.limits.q_max]
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
+
+    def as_executed(self, P: float, Q: float) -> tuple[float, float]:
+        """(P, Q) as :meth:`step` executes it: after the float32 action's round trip."""
+        return self.action_to_power(self.power_to_action(P, Q))
+
+    # ------------------------------------------------ what is measured
+    def measure(self) -> Measurement:
+        """The controller's measurement before its next action (:class:`Measurement`)."""
+        return Measurement(vd=self._vd, p=self._p, q=self._q, soc=self._soc, step=self._t)
 
     @property
     def measured_vd(self) -> float:
@@ -279,17 +295,34 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         """State of charge."""
         return self._soc
 
+    @property
+    def disturbance(self) -> float:
+        """The present step's disturbance dP_t (W), as observed (index 1 of the observation)."""
+        return self._dp
+
+    # ------------------------------------------------ hidden truth
+    @property
+    def network(self) -> Thevenin:
+        """The true network's Thevenin equivalent (hidden truth: not for causal filters)."""
+        return self._network
+
+    def scenario(self) -> Scenario:
+        """The whole episode's disturbances and grid voltage (hidden truth, clairvoyant use)."""
+        n = len(self._dp_seq)
+        return Scenario(dp=self._dp_seq.copy(), vg=np.array([self._vg(t) for t in range(n)]),
+                        soc0=self._soc0)
+
+    # ------------------------------------------------ internals
     def _vg(self, t: int) -> float:
         """Amplitude of the source behind the network's Thevenin impedance (V)."""
         p = self.params
-        return self._k_th * p.vg_nominal * (
+        return self._network.k * p.vg_nominal * (
             1.0 + p.vg_swing * math.sin(2 * math.pi * t / p.vg_period_steps + self._vg_phase)
             + self._vg_noise[min(t, len(self._vg_noise) - 1)]
         )
 
     def _margin(self, vd: float, P: float, Q: float) -> float:
-        o = np.array([[vd, P / vd, Q / vd]])
-        return float(self.region.logit(o)[0] - self.region.logit_tau)
+        return float(self.region.margin(operating_point(vd, P, Q)[None])[0])
 
     def _obs(self) -> np.ndarray:
         p = self.params
@@ -298,7 +331,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
                 2.0 * self._soc - 1.0,
                 self._dp / p.dp_scale,
                 self._df * p.f0,
-                (self._vd - 150.0) / 50.0,
+                (self._vd - VD_OBS_OFFSET) / VD_OBS_SCALE,
                 self._q / self.limits.q_max,
                 math.tanh(self._margin(self._vd, self._p, self._q) / 5.0),
             ],
@@ -326,12 +359,13 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self._vg_phase = float(rng.uniform(0.0, 2 * math.pi))
         self._vg_noise = p.vg_noise * rng.standard_normal(n)
         self._soc = float(rng.uniform(*p.soc_init))
+        self._soc0 = self._soc
         self._t = 0
         self._df = 0.0
         self._p = 0.0
         self._q = 0.0
         self._dp = float(self._dp_seq[0])
-        vd = solve_pcc_voltage(self._vg(0), 0.0, 0.0, self._X)
+        vd = self._network.pcc_voltage(self._vg(0), 0.0, 0.0)
         self._vd = float(vd)
         return self._obs(), {"dp": self._dp, "vd": self._vd, "soc": self._soc}
 
@@ -341,28 +375,27 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         P_cmd, Q_cmd = self.action_to_power(action)
         vd_before = self._vd
         # --- the battery delivers only what the SOC allows over this interval
-        p_dis_max = max(0.0, (self._soc - lim.soc_min) * lim.energy * lim.eta_d / p.dt)
-        p_ch_max = max(0.0, (lim.soc_max - self._soc) * lim.energy / (lim.eta_c * p.dt))
+        p_ch_max, p_dis_max = lim.deliverable_power(self._soc)
         P = min(max(P_cmd, -p_ch_max), p_dis_max)
         soc_violation = P != P_cmd
         Q = Q_cmd
         # --- the operating point that actually occurs
         vg = self._vg(self._t)
-        vd_after = solve_pcc_voltage(vg, P, Q, self._X)
+        vd_after = self._network.pcc_voltage(vg, P, Q)
         collapse = vd_after is None
         if collapse:
             vd_after = float("nan")
             actual_op = np.array([np.nan, np.nan, np.nan])
             truly_stable, true_margin, margin_hat = False, float("-inf"), float("-inf")
         else:
-            actual_op = np.array([vd_after, P / vd_after, Q / vd_after])
+            actual_op = operating_point(vd_after, P, Q)
             truth = eigen_stability(actual_op, model=self._model)
             truly_stable, true_margin = bool(truth.stable[0]), float(truth.margin[0])
             margin_hat = self._margin(vd_after, P, Q)
         # --- frequency within the step (eq. 2, sub-stepped)
         dp_pu = self._dp / p.s_base
         pe_pu = P / p.s_base
-        h = p.dt / p.n_sub
+        h = lim.dt / p.n_sub
         df = self._df
         peak = abs(df)
         traj = np.empty(p.n_sub + 1)
@@ -374,7 +407,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self._df = df
         # --- ESS state (eq. 7)
         p_dis, p_ch = max(P, 0.0), max(-P, 0.0)
-        self._soc += (lim.eta_c * p_ch - p_dis / lim.eta_d) * p.dt / lim.energy
+        self._soc += lim.soc_change(p_dis, p_ch)
         self._soc = min(max(self._soc, lim.soc_min), lim.soc_max)
         self._p, self._q = P, Q
         self._t += 1
@@ -386,7 +419,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
             "dp": self._dp,
             "action_executed": np.array([P, Q]),
             "action_commanded": np.array([P_cmd, Q_cmd]),
-            "op_before": np.array([vd_before, P / vd_before, Q / vd_before]),
+            "op_before": operating_point(vd_before, P, Q),
             "op_after": actual_op,
             "vd_before": vd_before,
             "vd_after": vd_after,
@@ -412,7 +445,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         if not collapse:
             self._dp = float(self._dp_seq[min(self._t, len(self._dp_seq) - 1)])
             # what the converter measures next: the new grid voltage, this injection
-            vd_meas = solve_pcc_voltage(self._vg(self._t), P, Q, self._X)
+            vd_meas = self._network.pcc_voltage(self._vg(self._t), P, Q)
             if vd_meas is None:
                 collapse = True
                 info["violations"]["voltage_collapse"] = True

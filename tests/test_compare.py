@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from cisopt.compare import CONTROLLERS, CompareConfig, comparable_rows, compare
+from cisopt.benchmark import CONTROLLERS, CompareConfig, comparable_rows, compare
 from cisopt.errors import InvalidParameterError
 
 SMALL = {"controllers": ("no-ess", "droop", "droop+bisection"), "episodes": 2,
@@ -40,11 +40,11 @@ def test_no_ess_frequency_matches_the_swing_equation(small_result):
 
     env = ESSFrequencyEnv(episode_steps=6)
     p = env.params
-    h = p.dt / p.n_sub
+    h = env.limits.dt / p.n_sub
     a1 = 1.0 - h * p.D / (2.0 * p.H)
     for ep in range(2):
         env.reset(seed=1000 + ep)
-        dp = env._dp_seq
+        dp = env.scenario().dp
         df, expected = 0.0, []
         for t in range(6):
             for _ in range(p.n_sub):

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import cisopt  # noqa: F401  (registers the environment)
-from cisopt.envs import ESSFrequencyEnv, SafetyFilter, solve_pcc_voltage
+from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+from cisopt.model import solve_pcc_voltage
 from cisopt.errors import InvalidParameterError
 from cisopt.projection import Status
 
@@ -117,12 +118,12 @@ def test_safety_filter_executes_only_safe_actions(name):
         a = rng.uniform(-1, 1, 2).astype(np.float32)
         _, _, term, trunc, info = env.step(a)
         proj = info["projection"]
-        assert proj["method"] == name
-        if proj["status"] != Status.INFEASIBLE:
+        assert proj.method == name
+        if proj.status != Status.INFEASIBLE:
             P, Q = env.unwrapped.action_to_power(info["action_applied"])
             op = np.array([[info["vd_before"], P / info["vd_before"], Q / info["vd_before"]]])
             assert env.projector.region.is_safe(op, tau=env.projector.tau)[0]
-        seen_projection |= proj["status"] == Status.PROJECTED
+        seen_projection |= proj.status == Status.PROJECTED
         if term or trunc:
             env.reset()
     assert seen_projection
@@ -133,9 +134,9 @@ def test_filter_refuses_out_of_range_voltage():
     env.reset(seed=0)
     env.unwrapped._vd = 90.0  # measured below v_min
     _, _, _, _, info = env.step(np.array([0.5, 0.0], dtype=np.float32))
-    assert info["projection"]["status"] == Status.INFEASIBLE
+    assert info["projection"].status == Status.INFEASIBLE
     assert np.all(info["action_executed"] == 0.0)
-    assert "outside [100, 200] V" in info["projection"]["reason"]
+    assert "outside [100, 200] V" in info["projection"].reason
 
 
 @pytest.mark.parametrize("name", ["bisection", "nlp"])
@@ -152,7 +153,7 @@ def test_voltage_guard_prevents_collapse_and_instability(name):
         assert info["margin_hat"] >= 0.0
         lim = env.projector.limits
         assert lim.v_min <= info["vd_after"] <= lim.v_max
-        guarded += info["projection"]["voltage_guard"] < 1.0
+        guarded += info["projection"].guard_scale < 1.0
         if term or trunc:
             env.reset()
     assert guarded > 0

@@ -317,23 +317,24 @@ def test_project_and_bench_on_a_preset(tmp_path, capsys):
 def test_env_power_flow_behind_the_lcl_matches_the_model():
     # The environment's Thevenin power flow gives the PCC voltage at which the
     # model's steady state needs exactly the grid voltage the environment has.
-    from cisopt.envs import ESSFrequencyEnv, solve_pcc_voltage
+    from cisopt.envs import ESSFrequencyEnv
+    from cisopt.model import solve_pcc_voltage
 
     p = system_params("pq-lcl")
     env = ESSFrequencyEnv(vsc=p)
     env.reset(seed=0)
     for P, Q in ((1500.0, -500.0), (-1200.0, -300.0)):
-        vth = env._vg(3)
-        vd = solve_pcc_voltage(vth, P, Q, env._X)
+        vth = env.scenario().vg[3]
+        vd = solve_pcc_voltage(vth, P, Q, env.network.Z)
         ss = GridFollowingVSC(p).steady_state((vd, P / vd, Q / vd))
-        assert ss.vg_amplitude == pytest.approx(vth / env._k_th, rel=1e-10)
+        assert ss.vg_amplitude == pytest.approx(vth / env.network.k, rel=1e-10)
     # and the complex form reduces to the reactance form
     assert solve_pcc_voltage(150.0, 1000.0, -800.0, 1j * 6.28) == pytest.approx(
         solve_pcc_voltage(150.0, 1000.0, -800.0, 6.28), rel=1e-12)
 
 
 def test_compare_on_a_preset_records_where_agents_were_trained(tmp_path):
-    from cisopt.compare import CompareConfig, compare
+    from cisopt.benchmark import CompareConfig, compare
 
     cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection", "safe-td3-nlp"),
                         episodes=1, episode_steps=8, backend="serial", figures=False,
@@ -380,7 +381,7 @@ def test_cli_scan_on_a_preset(tmp_path):
 
 def test_agents_shipped_per_system():
     from cisopt.agents.policy import agents_dir, load_shipped_policy, shipped_agents
-    from cisopt.compare import policy_path
+    from cisopt.benchmark import policy_path
 
     assert shipped_agents("pq-lcl") == ["safe-td3-bisection"]
     pol = load_shipped_policy("safe-td3-bisection", "pq-lcl")

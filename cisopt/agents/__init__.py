@@ -1,6 +1,17 @@
-"""Agents: Safe-TD3 (paper Algorithm 2) with prioritized replay."""
+"""Agents: Safe-TD3 (paper Algorithm 2) with prioritized replay, and trained policy files.
 
-from cisopt.agents.per import PrioritizedReplayBuffer, SumTree
+The public API of the agents layer. The policy files (:class:`Policy`,
+:func:`load_policy`, ...) need numpy only and load eagerly; the training
+side (:class:`SafeTD3`, :func:`train_agent`, ...) imports torch and
+stable-baselines3 on first use (PEP 562 module ``__getattr__``), so that a
+benchmark worker that only runs a trained policy does not pay for them.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from cisopt.agents.policy import (
     Policy,
     agents_dir,
@@ -9,22 +20,26 @@ from cisopt.agents.policy import (
     save_policy,
     shipped_agents,
 )
-from cisopt.agents.safe_td3 import (
-    PAPER_HYPERPARAMETERS,
-    DecayingGaussianNoise,
-    LayerNormTD3Policy,
-    SafeTD3,
-    SoftUpdateSchedule,
-)
-from cisopt.agents.train import AgentConfig, build_agent, make_training_env, train_agent
+
+#: Names imported on first use, and the submodule that holds each.
+_LAZY = {
+    "PrioritizedReplayBuffer": "per", "SumTree": "per",
+    "PAPER_HYPERPARAMETERS": "safe_td3", "DecayingGaussianNoise": "safe_td3",
+    "LayerNormTD3Policy": "safe_td3", "RegionPenalty": "safe_td3", "SafeTD3": "safe_td3",
+    "SoftUpdateSchedule": "safe_td3",
+    "AgentConfig": "train", "EpisodeLogger": "train", "build_agent": "train",
+    "make_training_env": "train", "train_agent": "train",
+}
 
 __all__ = [
     "AgentConfig",
     "DecayingGaussianNoise",
+    "EpisodeLogger",
     "LayerNormTD3Policy",
     "PAPER_HYPERPARAMETERS",
     "Policy",
     "PrioritizedReplayBuffer",
+    "RegionPenalty",
     "SafeTD3",
     "SoftUpdateSchedule",
     "SumTree",
@@ -37,3 +52,16 @@ __all__ = [
     "shipped_agents",
     "train_agent",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    sub = _LAZY.get(name)
+    if sub is None:
+        raise AttributeError(f"module 'cisopt.agents' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"cisopt.agents.{sub}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -32,6 +32,7 @@ from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
 from cisopt.agents.per import PrioritizedReplayBuffer
+from cisopt.envs import VD_OBS_OFFSET, VD_OBS_SCALE
 
 __all__ = [
     "SafeTD3",
@@ -165,15 +166,17 @@ class RegionPenalty:
         margin: Logit margin inside the boundary.
         scale: Logit units per unit of penalty.
         vd_index, vd_offset, vd_scale: where and how the observation holds
-            vd (``vd = offset + scale * obs[index]``).
+            vd (``vd = offset + scale * obs[index]``; defaults: the
+            environment's scaling, :data:`cisopt.envs.VD_OBS_OFFSET` and
+            :data:`~cisopt.envs.VD_OBS_SCALE`).
         stability: Include the ``S_tau`` term (``False`` for an agent that
             trains with the operating limits only, the paper's Case 1: it
             must not learn from the stability region).
     """
 
     def __init__(self, region: Any, limits: Any, weight: float = 1.0, margin: float = 2.0,
-                 scale: float = 10.0, vd_index: int = 3, vd_offset: float = 150.0,
-                 vd_scale: float = 50.0, stability: bool = True) -> None:
+                 scale: float = 10.0, vd_index: int = 3, vd_offset: float = VD_OBS_OFFSET,
+                 vd_scale: float = VD_OBS_SCALE, stability: bool = True) -> None:
         self.stability = bool(stability)
         self.net = region.torch_module().float()
         for p in self.net.parameters():

@@ -22,6 +22,7 @@ from cisopt.agents.safe_td3 import (
     SafeTD3,
     SoftUpdateSchedule,
 )
+from cisopt.projection import Status
 
 __all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "EpisodeLogger"]
 
@@ -70,8 +71,8 @@ class AgentConfig:
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
     """The environment an agent trains in: filtered unless ``projector == "none"``."""
     from cisopt.envs import ESSFrequencyEnv, SafetyFilter
-    from cisopt.model.systems import system_params
-    from cisopt.region.region import StabilityRegion
+    from cisopt.model import system_params
+    from cisopt.region import StabilityRegion
 
     params = system_params(config.system)
     if config.region is not None:
@@ -123,7 +124,7 @@ class EpisodeLogger(BaseCallback):
         self._ret += float(self.locals["rewards"][0])
         self._dfs.append(abs(float(info["df"])))
         proj = info.get("projection")
-        self._proj += int(proj is not None and proj["status"] != 0)
+        self._proj += int(proj is not None and proj.status is not Status.UNCHANGED)
         self._unstable += int(not info["truly_stable"])
         if self.locals["dones"][0]:
             self.rows.append({

@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.errors import InvalidParameterError
 from cisopt.model.gnc import gnc_band, gnc_full
 from cisopt.model.params import VSCParams
 from cisopt.model.stability import eigen_stability
 from cisopt.model.vsc import GridFollowingVSC, as_operating_points
+from cisopt.registry import Registry
 from cisopt.types import BoolArray, FloatArray
 
-__all__ = ["LABEL_METHODS", "LabelResult", "label"]
+__all__ = ["LABEL_METHODS", "LabelMethod", "LabelResult", "label"]
 
-#: Label methods by name; ``eigen`` is the ground truth.
-LABEL_METHODS = ("eigen", "gnc", "gnc-band")
 
 
 @dataclass(frozen=True)
@@ -52,41 +53,76 @@ class LabelResult:
         return cols
 
 
+#: A label method: validated ``(n, 3)`` points and a model -> labels.
+LabelMethod = Callable[..., LabelResult]
+
+
+def _label_eigen(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
+    r = eigen_stability(ops, model=model)
+    return LabelResult("eigen", ops, r.stable, r.margin, {"critical_hz": r.critical_hz})
+
+
+def _label_gnc(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
+    g = gnc_full(ops, model=model)
+    extra = {"encirclements": g.encirclements, "open_loop_rhp": g.open_loop_rhp,
+             "resolved": g.resolved.astype(int)}
+    return LabelResult("gnc", ops, g.stable, g.margin, extra)
+
+
+def _label_gnc_band(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
+    g = gnc_band(ops, model=model)
+    extra = {"encirclements": g.encirclements, "open_loop_rhp": g.open_loop_rhp}
+    return LabelResult("gnc-band", ops, g.stable, g.margin, extra)
+
+
+def _adapt(name: str, obj: Any) -> LabelMethod:
+    if not callable(obj):
+        raise TypeError(f"a label method must be callable (ops, model, **options); got {obj!r}")
+    return obj
+
+
+#: Label methods by name (a :class:`~cisopt.registry.Registry`; entry-point group
+#: ``cisopt.label_methods``). Each is ``fn(ops, model, **options) -> LabelResult``
+#: on validated ``(n, 3)`` points; ``eigen`` is the ground truth. The learned
+#: region adds ``dnn2`` (:mod:`cisopt.region`).
+LABEL_METHODS: Registry[LabelMethod] = Registry("label method", "cisopt.label_methods",
+                                                adapt=_adapt)
+LABEL_METHODS.register("eigen", _label_eigen)
+LABEL_METHODS.register("gnc", _label_gnc)
+LABEL_METHODS.register("gnc-band", _label_gnc_band)
+
+
 def label(
     ops: object,
     method: str = "eigen",
     params: VSCParams | None = None,
     *,
     model: GridFollowingVSC | None = None,
+    **options: Any,
 ) -> LabelResult:
     """Label operating points as stable (1) or unstable (0).
 
     Args:
         ops: ``(n, 3)`` array of (vd, id, iq), or one point.
-        method: ``"eigen"`` (closed-loop eigenvalues, the ground truth),
-            ``"gnc"`` (full generalized Nyquist criterion) or ``"gnc-band"``
-            (the paper's 1-100 Hz sweep).
+        method: A name of :data:`LABEL_METHODS`: ``"eigen"`` (closed-loop
+            eigenvalues, the ground truth), ``"gnc"`` (full generalized
+            Nyquist criterion), ``"gnc-band"`` (the paper's 1-100 Hz sweep),
+            ``"dnn2"`` (the learned region, once :mod:`cisopt.region` is
+            imported; options ``region``, ``tau``) or a plug-in's.
         params: System parameters.
         model: A prebuilt model (overrides ``params``).
+        **options: Options of the method (unknown ones raise).
 
     Example:
         >>> label([(171.5, 18.0, -8.7)], "gnc").stable.tolist()
         [False]
     """
-    if method not in LABEL_METHODS:
-        raise InvalidParameterError(
-            f"method must be one of {', '.join(LABEL_METHODS)}; got {method!r}"
-            + did_you_mean(method, LABEL_METHODS)
-        )
+    fn = LABEL_METHODS.get_or_raise(method, "method")
     ops = as_operating_points(ops)
     model = model if model is not None else GridFollowingVSC(params)
-    if method == "eigen":
-        r = eigen_stability(ops, model=model)
-        return LabelResult(
-            method, ops, r.stable, r.margin, {"critical_hz": r.critical_hz}
-        )
-    g = gnc_full(ops, model=model) if method == "gnc" else gnc_band(ops, model=model)
-    extra = {"encirclements": g.encirclements, "open_loop_rhp": g.open_loop_rhp}
-    if method == "gnc":
-        extra["resolved"] = g.resolved.astype(int)
-    return LabelResult(method, ops, g.stable, g.margin, extra)
+    try:
+        return fn(ops, model, **options)
+    except TypeError as exc:
+        if options:
+            raise InvalidParameterError(f"bad option for label method {method!r}: {exc}") from None
+        raise

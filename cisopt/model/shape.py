@@ -26,7 +26,7 @@ from scipy.spatial import ConvexHull, Delaunay, QhullError
 from cisopt.model.params import VSCParams
 from cisopt.model.stability import eigen_stability
 
-__all__ = ["SliceShape", "slice_shape", "mask_shape", "plot_shapes"]
+__all__ = ["SliceShape", "slice_shape", "mask_shape"]
 
 
 @dataclass(frozen=True)
@@ -85,33 +85,3 @@ def mask_shape(stable: np.ndarray, g: np.ndarray) -> tuple[float, int, int]:
         except QhullError:  # all stable cells on a line
             nonconvex = 0.0
     return nonconvex, int(n_st), int(n_un)
-
-
-def plot_shapes(shapes: list[SliceShape], path: str, title: str = "") -> str:
-    """Slices coloured by the critical mode's frequency on the unstable cells."""
-    from matplotlib.colors import LogNorm
-
-    from cisopt.region.plot import _plt
-
-    plt = _plt()
-    n = len(shapes)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.4), squeeze=False)
-    im = None
-    for ax, sh in zip(axes[0], shapes, strict=True):
-        g = sh.grid
-        f = np.where(sh.stable, np.nan, np.maximum(sh.critical_hz, 0.01))
-        im = ax.pcolormesh(g, g, f, shading="nearest", cmap="viridis",
-                           norm=LogNorm(vmin=0.01, vmax=1000.0))
-        ax.contour(g, g, sh.stable.astype(float), levels=[0.5], colors="k", linewidths=1.2)
-        ax.set_title(f"vd = {sh.vd:g} V\nstable {100 * sh.stable_fraction:.1f} %, "
-                     f"non-convexity {sh.nonconvexity:.3f}", fontsize=9)
-        ax.set_xlabel("id (A)")
-        ax.set_ylabel("iq (A)")
-        ax.set_aspect("equal")
-    if im is not None:
-        fig.colorbar(im, ax=axes[0].tolist(), label="critical mode frequency (Hz), unstable cells",
-                     shrink=0.85)
-    fig.suptitle(title or "Stable set (white) and the mode that goes unstable")
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path

@@ -32,7 +32,7 @@ from cisopt.errors import InvalidParameterError
 from cisopt.model.params import VSCParams
 from cisopt.model.vsc import GridFollowingVSC, as_operating_points
 
-__all__ = ["SimulationResult", "simulate", "plot_simulation"]
+__all__ = ["SimulationResult", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -141,43 +141,3 @@ def _envelope_rate(t: np.ndarray, dev: np.ndarray) -> float:
     if good.sum() < 2:
         return float("-inf")
     return float(np.polyfit(tc[good], np.log(env[good]), 1)[0])
-
-
-def plot_simulation(results: dict[str, SimulationResult], path: str, *,
-                    window: float = 0.06) -> str:
-    """Three-phase PCC voltage and converter current (start and end of each run).
-
-    One column per labelled result (e.g. ``{"raw": ..., "projected": ...}``):
-    the current envelope over the whole run on top, then the last
-    ``window`` seconds of the three-phase voltage and current.
-    """
-    from cisopt.region.plot import _plt
-
-    plt = _plt()
-    n = len(results)
-    fig, axes = plt.subplots(3, n, figsize=(5.6 * n, 8.0), squeeze=False)
-    for j, (label, r) in enumerate(results.items()):
-        a0, a1, a2 = axes[:, j]
-        a0.plot(r.t, r.i_dq[:, 0], lw=0.8, label="id")
-        a0.plot(r.t, r.i_dq[:, 1], lw=0.8, label="iq")
-        a0.set_title(f"{label}: (vd, id, iq) = ({r.op[0]:.1f} V, {r.op[1]:.2f} A, "
-                     f"{r.op[2]:.2f} A)\nfitted growth rate {r.growth_rate:+.3f} 1/s",
-                     fontsize=9)
-        a0.set_xlabel("t (s)")
-        a0.set_ylabel("dq current (A)")
-        a0.legend(fontsize=8)
-        sel = r.t >= r.t[-1] - window
-        for k, ph in enumerate("abc"):
-            a1.plot(r.t[sel], r.v_abc[sel, k], lw=0.9, label=f"v{ph}")
-            a2.plot(r.t[sel], r.i_abc[sel, k], lw=0.9, label=f"i{ph}")
-        a1.set_ylabel("PCC voltage (V)")
-        a2.set_ylabel("converter current (A)")
-        a2.set_xlabel("t (s)")
-        a1.set_title(f"last {1e3 * window:.0f} ms", fontsize=9)
-        a1.legend(fontsize=8, loc="upper right")
-        a2.legend(fontsize=8, loc="upper right")
-    fig.suptitle("Nonlinear time-domain model after a small kick (current and/or PLL angle)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

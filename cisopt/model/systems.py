@@ -25,21 +25,49 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
-from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.model.params import VSCParams
+from cisopt.registry import Registry
 
-__all__ = ["SYSTEMS", "DEFAULT_SYSTEM", "system_params", "system_names", "system_of"]
+__all__ = ["SYSTEMS", "DEFAULT_SYSTEM", "SystemPreset", "system_params", "system_names",
+           "system_of"]
 
-#: Preset name -> (one-line description, VSCParams overrides).
-SYSTEMS: dict[str, tuple[str, dict[str, Any]]] = {
-    "paper": ("the paper's converter and inductive grid (Table I)", {}),
-    "dc-link": ("paper + DC-link voltage loop setting id*", {"dc_link": True}),
-    "pq": ("paper + outer integral P/Q loops (20 Hz filtered)", {"outer_pq": True}),
-    "pq-lcl": ("paper + outer P/Q loops + LCL filter", {"outer_pq": True, "lcl": True}),
-    "lcl": ("paper + LCL filter (10 uF, 1.5 Ohm at the PCC)", {"lcl": True}),
-}
+
+class SystemPreset(NamedTuple):
+    """A benchmark system: a description and the :class:`VSCParams` it overrides.
+
+    Unpacks as ``(description, overrides)``. A plug-in package registers one
+    through the entry-point group ``cisopt.systems``.
+    """
+
+    description: str
+    overrides: dict[str, Any]
+
+
+def _adapt(name: str, obj: Any) -> SystemPreset:
+    if isinstance(obj, SystemPreset):
+        preset = obj
+    elif isinstance(obj, tuple) and len(obj) == 2:
+        preset = SystemPreset(str(obj[0]), dict(obj[1]))
+    else:
+        raise TypeError(f"a system is a SystemPreset(description, overrides); got {obj!r}")
+    VSCParams(**preset.overrides)  # refuse presets that do not build (field-named errors)
+    return preset
+
+
+#: Preset name -> :class:`SystemPreset` (a :class:`~cisopt.registry.Registry`,
+#: entry-point group ``cisopt.systems``).
+SYSTEMS: Registry[SystemPreset] = Registry("system", "cisopt.systems", adapt=_adapt)
+SYSTEMS.register("paper", SystemPreset("the paper's converter and inductive grid (Table I)", {}))
+SYSTEMS.register("dc-link", SystemPreset("paper + DC-link voltage loop setting id*",
+                                         {"dc_link": True}))
+SYSTEMS.register("pq", SystemPreset("paper + outer integral P/Q loops (20 Hz filtered)",
+                                    {"outer_pq": True}))
+SYSTEMS.register("pq-lcl", SystemPreset("paper + outer P/Q loops + LCL filter",
+                                        {"outer_pq": True, "lcl": True}))
+SYSTEMS.register("lcl", SystemPreset("paper + LCL filter (10 uF, 1.5 Ohm at the PCC)",
+                                     {"lcl": True}))
 DEFAULT_SYSTEM = "paper"
 
 
@@ -50,19 +78,22 @@ def system_names() -> tuple[str, ...]:
 
 def system_params(name: str = DEFAULT_SYSTEM, overrides: Iterable[str] = ()) -> VSCParams:
     """Parameters of preset ``name`` with ``NAME=VALUE`` ``overrides`` applied."""
-    if name not in SYSTEMS:
-        raise InvalidParameterError(
-            f"system must be one of {', '.join(SYSTEMS)}; got {name!r}"
-            + did_you_mean(str(name), SYSTEMS)
-        )
-    return VSCParams(**SYSTEMS[name][1]).with_overrides(list(overrides))
+    preset = SYSTEMS.get_or_raise(name, "system")
+    return VSCParams(**preset.overrides).with_overrides(list(overrides))
 
 
 def system_of(params: VSCParams) -> str:
-    """The preset whose element flags ``params`` has (parameter values aside)."""
-    flags = (params.dc_link, params.outer_pq, params.lcl)
-    for name, (_, over) in SYSTEMS.items():
-        keys = ("dc_link", "outer_pq", "lcl")
-        if tuple(bool(over.get(k, False)) for k in keys) == flags:
+    """The preset of ``params``.
+
+    The preset with exactly these parameters, else the one whose element flags
+    ``params`` has (parameter values aside), else ``"custom"``.
+    """
+    for name, preset in SYSTEMS.items():
+        if VSCParams(**preset.overrides) == params:
+            return name
+    keys = ("dc_link", "outer_pq", "lcl")
+    flags = tuple(bool(getattr(params, k)) for k in keys)
+    for name, preset in SYSTEMS.items():
+        if tuple(bool(preset.overrides.get(k, False)) for k in keys) == flags:
             return name
     return "custom"

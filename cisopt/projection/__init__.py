@@ -1,25 +1,70 @@
-"""Projection into the admissible set A(t) = A_stab(t) ∩ A_op(t): one interface, six methods."""
+"""Projection into the admissible set A(t) = A_stab(t) ∩ A_op(t): one interface, six methods.
 
+The public API of the projection layer: the contract (:class:`Projector`,
+:class:`ProjectionResult`, :class:`Status`, :class:`Guarantee`,
+:class:`Bounds`, :class:`OperatingLimits`), the registry
+(:data:`PROJECTORS`, :func:`make_projector`, :func:`register_projector`),
+the built-in methods, the independent reference search and the projection
+benchmark.
+"""
+
+from cisopt.model import OperatingLimits
 from cisopt.projection.base import (
     Bounds,
     Guarantee,
     HookResult,
-    OperatingLimits,
+    PointSolution,
+    PointwiseProjector,
     ProjectionResult,
     Projector,
     Status,
 )
+from cisopt.projection.bisection import BisectionProjector
+from cisopt.projection.nlp import NLPProjector
+from cisopt.projection.oracle import OracleProjector
+from cisopt.projection.qp import QPProjector
+from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector, register_projector
+from cisopt.projection.simple import LimitsProjector, NoFilter
+
+for _cls in (BisectionProjector, NLPProjector, QPProjector, LimitsProjector, OracleProjector,
+             NoFilter):
+    PROJECTORS.register(_cls.name, _cls)
+del _cls
+
+from cisopt.projection.bench import (  # noqa: E402 - reads the registry filled above
+    BenchRow,
+    bench_projection,
+    exact_distances,
+    format_table,
+    rows_to_dicts,
+    slice_projections,
+)
 
 __all__ = [
+    "BisectionProjector",
     "Bounds",
     "Guarantee",
     "HookResult",
+    "LimitsProjector",
+    "NLPProjector",
+    "NoFilter",
     "OperatingLimits",
+    "OracleProjector",
     "PROJECTORS",
+    "PointSolution",
+    "PointwiseProjector",
+    "BenchRow",
     "ProjectionResult",
     "Projector",
+    "QPProjector",
     "Status",
+    "bench_projection",
+    "dense_polar_projection",
+    "exact_distances",
+    "format_table",
     "make_projector",
     "register_projector",
+    "rows_to_dicts",
+    "slice_projections",
 ]

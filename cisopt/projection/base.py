@@ -29,16 +29,16 @@ the fallback chain, and returns a :class:`ProjectionResult`.
 from __future__ import annotations
 
 import enum
-import math
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field, fields, replace
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from cisopt.errors import InvalidOperatingPointError, InvalidParameterError, did_you_mean
-from cisopt.region.region import StabilityRegion
+from cisopt.errors import InvalidOperatingPointError, InvalidParameterError
+from cisopt.model import OperatingLimits
+from cisopt.region import StabilityRegion, load_default_region, logit_of
 
 __all__ = [
     "Status",
@@ -51,6 +51,9 @@ __all__ = [
     "PointSolution",
     "PointwiseProjector",
 ]
+
+# OperatingLimits lives in the model layer (the ESS and its battery); it is
+# part of the projection contract and re-exported here.
 
 
 class Status(enum.IntEnum):
@@ -72,65 +75,6 @@ class Guarantee(enum.Enum):
 
 
 @dataclass(frozen=True)
-class OperatingLimits:
-    """Operating limits A_op of the ESS converter (paper eqs. 3-10).
-
-    Defaults fit the paper's scan ranges: currents within 20 A and vd within
-    100-200 V. SOC limits apply only when a SOC is passed to ``project``.
-
-    Attributes:
-        p_max: Rated active power Pmax (W).
-        q_max: Reactive capability Qmax (var).
-        i_max: Converter current rating (A), ``sqrt(id^2 + iq^2) <= i_max``.
-        v_min, v_max: Voltage operating range of vd (V).
-        soc_min, soc_max: SOC bounds (fraction).
-        energy: Energy capacity E (J).
-        eta_c, eta_d: Charging and discharging efficiency.
-        dt: Decision interval over which the SOC bounds must hold (s).
-
-    Example:
-        >>> OperatingLimits().i_max
-        20.0
-    """
-
-    p_max: float = 3000.0
-    q_max: float = 3000.0
-    i_max: float = 20.0
-    v_min: float = 100.0
-    v_max: float = 200.0
-    soc_min: float = 0.1
-    soc_max: float = 0.9
-    energy: float = 3.6e6
-    eta_c: float = 0.95
-    eta_d: float = 0.95
-    dt: float = 1.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InvalidParameterError(f"{f.name} must be a finite number > 0; got {v!r}")
-        if not self.v_min < self.v_max:
-            raise InvalidParameterError(
-                f"v_min must be below v_max; got {self.v_min} and {self.v_max}"
-            )
-        if not 0 <= self.soc_min < self.soc_max <= 1:
-            raise InvalidParameterError(
-                f"need 0 <= soc_min < soc_max <= 1; got {self.soc_min}, {self.soc_max}"
-            )
-        if self.eta_c > 1 or self.eta_d > 1:
-            raise InvalidParameterError("eta_c and eta_d must lie in (0, 1]")
-
-    def replace(self, **changes: Any) -> OperatingLimits:
-        """Copy with changes; unknown names raise."""
-        names = [f.name for f in fields(self)]
-        for k in changes:
-            if k not in names:
-                raise InvalidParameterError(f"unknown limit {k!r}{did_you_mean(k, names)}")
-        return replace(self, **changes)
-
-
-@dataclass(frozen=True)
 class Bounds:
     """A_op at each point, in currents: ``id in [id_lo, id_hi]``, ``|iq| <= iq_max``, disc."""
 
@@ -141,13 +85,38 @@ class Bounds:
     i_max: float
 
     def contains(self, i: np.ndarray, tol: float = 1e-7) -> np.ndarray:
-        """Membership of ``(n, 2)`` currents (with a small tolerance)."""
+        """Membership of currents ``(n, 2)``, or ``(n, c, 2)`` (c candidates per point).
+
+        Point ``k``'s bounds apply to ``i[k]``; a small tolerance ``tol`` (A).
+        The one implementation of A_op membership.
+        """
+        i = np.asarray(i, dtype=float)
+        shape = (-1,) + (1,) * (i.ndim - 2)
+        lo, hi = self.id_lo.reshape(shape), self.id_hi.reshape(shape)
+        qm = self.iq_max.reshape(shape)
         return (
-            (i[:, 0] >= self.id_lo - tol)
-            & (i[:, 0] <= self.id_hi + tol)
-            & (np.abs(i[:, 1]) <= self.iq_max + tol)
-            & (np.hypot(i[:, 0], i[:, 1]) <= self.i_max + tol)
+            (i[..., 0] >= lo - tol)
+            & (i[..., 0] <= hi + tol)
+            & (np.abs(i[..., 1]) <= qm + tol)
+            & (np.hypot(i[..., 0], i[..., 1]) <= self.i_max + tol)
         )
+
+    def clip(self, i: np.ndarray) -> np.ndarray:
+        """Currents ``(n, 2)`` (or ``(2,)`` for one point) clipped into A_op.
+
+        First into the box ``[id_lo, id_hi] x [-iq_max, iq_max]``, then scaled
+        into the current disc (the box holds the origin, so the result stays
+        in both). The one box-then-disc clipping of the package.
+        """
+        x = np.asarray(i, dtype=float)
+        one = x.ndim == 1
+        x = np.atleast_2d(x)
+        x = np.column_stack([np.clip(x[:, 0], self.id_lo, self.id_hi),
+                             np.clip(x[:, 1], -self.iq_max, self.iq_max)])
+        nrm = np.hypot(x[:, 0], x[:, 1])
+        over = nrm > self.i_max
+        x[over] *= (self.i_max / nrm[over])[:, None]
+        return x[0] if one else x
 
     def __getitem__(self, k: slice | np.ndarray | int) -> Bounds:
         sel = np.atleast_1d(np.arange(self.vd.size)[k])
@@ -221,18 +190,28 @@ class Projector(ABC):
 
     Subclasses set :attr:`name` and :attr:`guarantee` and implement
     :meth:`_project`. Inputs are validated here: actions must be finite with
-    shape ``(n, 2)`` (or ``(2,)``), ``vd`` finite in ``[v_min, v_max]``,
-    ``soc`` (optional) in ``[soc_min, soc_max]``; violations raise
-    :class:`~cisopt.errors.InvalidOperatingPointError` naming the field.
+    shape ``(n, 2)`` (or ``(2,)``), ``vd`` finite, ``soc`` (optional) in
+    ``[soc_min, soc_max]``; violations raise
+    :class:`~cisopt.errors.InvalidOperatingPointError` naming the field. A
+    finite measured ``vd`` outside ``[v_min, v_max]`` is not bad input but an
+    empty admissible set (paper eq. 10): those points get status
+    ``INFEASIBLE``, zero power, and a reason naming the range.
 
     Args:
         region: The learned stability region (DNN2 and tau).
         limits: Operating limits A_op.
         tau: Threshold of S_tau (default: the region's calibrated tau).
+        fallback: The projector tried first when this one's output fails its
+            final check (stage 1 of :meth:`_fallback`; ``None``: go straight
+            to the lattice). :func:`~cisopt.projection.make_projector`
+            composes it from :attr:`fallback_method` (the paper's bisection).
     """
 
     name: ClassVar[str] = "base"
     guarantee: ClassVar[Guarantee] = Guarantee.STABILITY
+    #: Registered name of the projector that :func:`make_projector` composes
+    #: as this one's ``fallback`` (None: no secondary stage).
+    fallback_method: ClassVar[str | None] = "bisection"
 
     def __init__(
         self,
@@ -240,10 +219,9 @@ class Projector(ABC):
         limits: OperatingLimits | None = None,
         *,
         tau: float | None = None,
+        fallback: Projector | None = None,
     ) -> None:
         if region is None:
-            from cisopt.region.region import load_default_region
-
             region = load_default_region()
         self.region = region
         self.limits = limits or OperatingLimits()
@@ -251,14 +229,47 @@ class Projector(ABC):
         if not 0.0 < t < 1.0:
             raise InvalidParameterError(f"tau must be a probability in (0, 1); got {tau!r}")
         self.tau = t
-        self.logit_tau = math.log(t / (1.0 - t))
+        self.logit_tau = logit_of(t)
+        if fallback is not None and not isinstance(fallback, Projector):
+            raise InvalidParameterError(
+                f"fallback must be a Projector or None; got {type(fallback).__name__}")
+        self.fallback = fallback
         self._fallback_lattice = _polar_lattice(self.limits.i_max)
 
     # ----------------------------------------------------------- helpers
-    def logit(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
-        """DNN2 logit minus ``logit tau`` at currents ``i`` (n, 2) and ``vd`` (n,)."""
-        ops = np.column_stack([vd, i])
-        return self.region.logit_trusted(ops) - self.logit_tau
+    def margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """DNN2 margin (logit minus ``logit tau``) at currents ``i`` (n, 2) and ``vd`` (n,)."""
+        return self.region.margin(np.column_stack([vd, i]), self.tau, validate=False)
+
+    def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Signed margin of this projector's stability check, ``>= 0`` where it admits.
+
+        DNN2 filters: :meth:`margin` (logit units). The oracle overrides it with
+        the eigenvalue margin beyond its required one (1/s). The safety
+        filter's voltage guard asks this of the post-action point.
+        """
+        return self.margin(vd, i)
+
+    def stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """The stability check of the guarantee: DNN2 >= tau (the oracle: eigenvalues)."""
+        return self.margin(vd, i) >= 0.0
+
+    def admissible(self, vd: object, i: object, soc: object | None = None) -> np.ndarray:
+        """Whether currents ``i`` (n, 2) at ``vd`` satisfy this projector's guarantee.
+
+        The public form of the final check every output passes: the action box
+        for ``none``, A_op for ``limits``, A_op and :meth:`stable` otherwise.
+        Used by the conformance checks of :mod:`cisopt.testing`.
+        """
+        i = np.atleast_2d(np.asarray(i, dtype=float))
+        v = np.broadcast_to(np.asarray(vd, dtype=float), (i.shape[0],)).copy()
+        if self.guarantee is Guarantee.BOX:
+            a = i * v[:, None]
+            lim = self.limits
+            return (np.abs(a[:, 0]) <= lim.p_max * (1 + 1e-12)) & (
+                np.abs(a[:, 1]) <= lim.q_max * (1 + 1e-12))
+        s = None if soc is None else np.broadcast_to(np.asarray(soc, float), v.shape).copy()
+        return self._admissible(i, self.bounds(v, s), np.zeros(i.shape[0], dtype=int))
 
     def bounds(self, vd: np.ndarray, soc: np.ndarray | None) -> Bounds:
         """A_op in currents at each measured vd (and SOC)."""
@@ -266,8 +277,7 @@ class Projector(ABC):
         p_hi = np.full(vd.shape, lim.p_max)
         p_lo = -p_hi
         if soc is not None:
-            p_dis = (soc - lim.soc_min) * lim.energy * lim.eta_d / lim.dt
-            p_ch = (lim.soc_max - soc) * lim.energy / (lim.eta_c * lim.dt)
+            p_ch, p_dis = lim.deliverable_power(soc)
             p_hi = np.minimum(p_hi, p_dis)
             p_lo = np.maximum(p_lo, -p_ch)
         return Bounds(vd, p_lo / vd, p_hi / vd, lim.q_max / vd, lim.i_max)
@@ -289,17 +299,13 @@ class Projector(ABC):
                 f"{('P', 'Q')[c]} must be a finite number (row {r}); got {a[r, c]!r}"
             )
         lim = self.limits
-        v = _batch_values("vd", vd, n, lim.v_min, lim.v_max, " V")
+        v = _batch_values("vd", vd, n, 0.0, np.inf, " V", strict_lo=True)
         s = None if soc is None else _batch_values("soc", soc, n, lim.soc_min, lim.soc_max, "")
         return a, v, s
 
     def clip_box(self, actions: np.ndarray) -> np.ndarray:
         """Clip (P, Q) to the action box ``|P| <= Pmax``, ``|Q| <= Qmax``."""
-        lim = self.limits
-        return np.column_stack(
-            [np.clip(actions[:, 0], -lim.p_max, lim.p_max),
-             np.clip(actions[:, 1], -lim.q_max, lim.q_max)]
-        )
+        return self.limits.clip_box(actions)
 
     # ------------------------------------------------------------ public
     def project(
@@ -317,31 +323,24 @@ class Projector(ABC):
         t0 = time.perf_counter()
         n = a.shape[0]
         i_u = a / v[:, None]
-        b = self.bounds(v, s)
-        if self.guarantee is Guarantee.BOX:
-            i = self.clip_box(a) / v[:, None]
-            status = np.where(np.all(i == i_u, axis=1), Status.UNCHANGED, Status.PROJECTED)
-            evals = np.zeros(n, dtype=int)
-            iters = np.zeros(n, dtype=int)
-            reasons = [""] * n
-        else:
-            hook = self._project(i_u, b)
-            i, ok = hook.i.copy(), hook.ok.copy()
-            evals, iters = hook.evals.copy(), hook.iterations.copy()
-            reasons = list(hook.reason) if hook.reason else [""] * n
-            ok &= np.all(np.isfinite(i), axis=1)
-            # The hard guarantee: check every output, then the fallback chain.
-            good = ok & self._admissible(i, b, evals)
-            status = np.where(np.all(np.abs(i - i_u) <= 1e-12, axis=1),
-                              Status.UNCHANGED, Status.PROJECTED)
-            for k in np.flatnonzero(~good):
-                if not reasons[k]:
-                    reasons[k] = "output failed the final admissibility check"
-                ik, st, ek = self._fallback(i_u[k], b[k])
-                i[k], status[k] = ik, st
-                evals[k] += ek
-                if st is Status.INFEASIBLE:
-                    reasons[k] += "; no admissible fallback found, zero power executed"
+        lim = self.limits
+        in_range = (v >= lim.v_min) & (v <= lim.v_max)
+        i = np.zeros((n, 2))
+        status = np.full(n, Status.INFEASIBLE, dtype=np.int8)
+        evals = np.zeros(n, dtype=int)
+        iters = np.zeros(n, dtype=int)
+        reasons = [
+            "" if ok else f"measured vd {v[k]:.1f} V outside [{lim.v_min:g}, {lim.v_max:g}] V: "
+            "no admissible action (paper eq. 10), zero power executed"
+            for k, ok in enumerate(in_range)
+        ]
+        sel = np.flatnonzero(in_range)
+        if sel.size:
+            out = self._project_in_range(a[sel], v[sel], i_u[sel],
+                                         None if s is None else s[sel])
+            i[sel], status[sel], evals[sel], iters[sel] = out[:4]
+            for j, k in enumerate(sel):
+                reasons[k] = out[4][j]
         wall = time.perf_counter() - t0
         return ProjectionResult(
             action=i * v[:, None],
@@ -355,6 +354,34 @@ class Projector(ABC):
             reason=tuple(reasons),
             method=self.name,
         )
+
+    def _project_in_range(self, a: np.ndarray, v: np.ndarray, i_u: np.ndarray,
+                          s: np.ndarray | None) -> tuple:
+        """The hook, the final guarantee check and the fallback chain for vd in range."""
+        n = a.shape[0]
+        b = self.bounds(v, s)
+        if self.guarantee is Guarantee.BOX:
+            i = self.clip_box(a) / v[:, None]
+            status = np.where(np.all(i == i_u, axis=1), Status.UNCHANGED, Status.PROJECTED)
+            return i, status, np.zeros(n, dtype=int), np.zeros(n, dtype=int), [""] * n
+        hook = self._project(i_u, b)
+        i, ok = hook.i.copy(), hook.ok.copy()
+        evals, iters = hook.evals.copy(), hook.iterations.copy()
+        reasons = list(hook.reason) if hook.reason else [""] * n
+        ok &= np.all(np.isfinite(i), axis=1)
+        # The hard guarantee: check every output, then the fallback chain.
+        good = ok & self._admissible(i, b, evals)
+        status = np.where(np.all(np.abs(i - i_u) <= 1e-12, axis=1),
+                          Status.UNCHANGED, Status.PROJECTED)
+        for k in np.flatnonzero(~good):
+            if not reasons[k]:
+                reasons[k] = "output failed the final admissibility check"
+            ik, st, ek = self._fallback(i_u[k], b[k])
+            i[k], status[k] = ik, st
+            evals[k] += ek
+            if st is Status.INFEASIBLE:
+                reasons[k] += "; no admissible fallback found, zero power executed"
+        return i, status, evals, iters, reasons
 
     def project_currents(self, ops: object, soc: object | None = None) -> ProjectionResult:
         """Project tentative operating points ``(n, 3)`` = (vd, id, iq)."""
@@ -375,31 +402,23 @@ class Projector(ABC):
         ok = inside.copy()
         if inside.any():
             sel = np.flatnonzero(inside)
-            ok[sel] = self._stable(b.vd[sel], i[sel])
+            ok[sel] = self.stable(b.vd[sel], i[sel])
             evals[sel] += 1
         return ok
-
-    def _stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
-        """Stability check of the guarantee: DNN2 >= tau (the oracle: eigenvalues)."""
-        return self.logit(vd, i) >= 0.0
-
-    #: Name of the projector tried first when this one fails (None: none).
-    secondary: ClassVar[str | None] = "bisection"
 
     def _fallback(self, i_u: np.ndarray, b: Bounds) -> tuple[np.ndarray, Status, int]:
         """The fallback chain for one point whose output failed.
 
-        1. The ``secondary`` projector (the paper's bisection) on the same
-           point, its output checked like any other;
+        1. The composed :attr:`fallback` projector (by default the paper's
+           bisection) on the same point, its output checked like any other;
         2. the designated safe fallback: the lattice (the origin, then rings
            out to ``i_max``) filtered by A_op and the stability check in one
            batched call, the admissible point nearest the tentative one;
         3. zero power with status ``INFEASIBLE`` if nothing is admissible.
         """
         n_ev = 0
-        if self.secondary is not None and self.secondary != self.name:
-            sec = self._helper_projector(self.secondary)
-            h = sec._project(i_u[None], b)
+        if self.fallback is not None:
+            h = self.fallback._project(i_u[None], b)
             n_ev += int(h.evals[0])
             ev = np.zeros(1, dtype=int)
             if h.ok[0] and np.all(np.isfinite(h.i[0])) and self._admissible(h.i, b, ev)[0]:
@@ -410,7 +429,7 @@ class Projector(ABC):
         if self.guarantee is Guarantee.LIMITS:
             ok = np.ones(len(cand), dtype=bool)
         else:
-            ok = self._stable(np.full(len(cand), b.vd[0]), cand) if len(cand) else np.zeros(0, bool)
+            ok = self.stable(np.full(len(cand), b.vd[0]), cand) if len(cand) else np.zeros(0, bool)
             n_ev += len(cand)
         if not ok.any():
             return np.zeros(2), Status.INFEASIBLE, n_ev
@@ -431,28 +450,18 @@ class Projector(ABC):
         if anchor is None:
             origin = np.zeros((1, 2))
             evals += 1
-            if not (bk.contains(origin)[0] and self.logit(vd, origin)[0] >= 0):
+            if not (bk.contains(origin)[0] and self.margin(vd, origin)[0] >= 0):
                 return x, evals, False
             anchor = origin[0]
         lo_t, hi_t = 0.0, 1.0  # fraction of the way to the anchor; 1 is feasible
         for _ in range(steps):
             mid = 0.5 * (lo_t + hi_t)
             evals += 1
-            if self.logit(vd, (x + mid * (anchor - x))[None])[0] >= 0:
+            if self.margin(vd, (x + mid * (anchor - x))[None])[0] >= 0:
                 hi_t = mid
             else:
                 lo_t = mid
         return x + hi_t * (anchor - x), evals, True
-
-    def _helper_projector(self, name: str) -> Projector:
-        """Another registered projector on the same region, limits and tau (built once)."""
-        cache = self.__dict__.setdefault("_helpers", {})
-        if name not in cache:
-            from cisopt.projection.registry import make_projector
-
-            cache[name] = make_projector(name, region=self.region, limits=self.limits,
-                                         tau=self.tau)
-        return cache[name]
 
     # -------------------------------------------------------------- hook
     @abstractmethod
@@ -481,9 +490,9 @@ class PointwiseProjector(Projector):
 
     #: Start where the segment to the origin crosses the DNN2 boundary.
     seed_on_segment: bool = True
-    #: Local-minimum handling: also solve from the bisection projector's
-    #: answer and return the nearest admissible of the candidates (the two
-    #: local solutions and the bisection point itself).
+    #: Local-minimum handling: also solve from the :attr:`fallback`
+    #: projector's answer (the bisection) and return the nearest admissible
+    #: of the candidates (the two local solutions and that answer itself).
     multistart: bool = False
 
     def start_point(self, i_u: np.ndarray, bk: Bounds) -> tuple[np.ndarray, int]:
@@ -494,14 +503,9 @@ class PointwiseProjector(Projector):
         boundary: far from the boundary the logit saturates and its local
         model is useless; on the boundary it is accurate.
         """
-        lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
-        hi = np.array([bk.id_hi[0], bk.iq_max[0]])
-        x = np.clip(i_u, lo, hi)
-        nrm = np.hypot(*x)
-        if nrm > bk.i_max:
-            x = x * (bk.i_max / nrm)
+        x = bk.clip(i_u)
         evals = 1
-        if self.seed_on_segment and self.logit(bk.vd, x[None])[0] < 0:
+        if self.seed_on_segment and self.margin(bk.vd, x[None])[0] < 0:
             seed, e, found = self.bisect_to_feasible(bk.vd, x, None, bk)
             evals += e
             if found:
@@ -515,7 +519,7 @@ class PointwiseProjector(Projector):
         evals = np.ones(n, dtype=int)
         iters = np.zeros(n, dtype=int)
         reason = [""] * n
-        raw_ok = b.contains(i_u) & (self.logit(b.vd, i_u) >= 0.0)
+        raw_ok = b.contains(i_u) & (self.margin(b.vd, i_u) >= 0.0)
         for k in np.flatnonzero(~raw_ok):
             bk = b[k]
             x0, e0 = self.start_point(i_u[k], bk)
@@ -534,8 +538,12 @@ class PointwiseProjector(Projector):
 
     def _multistart(self, i_u: np.ndarray, bk: Bounds,
                     first: PointSolution) -> tuple[np.ndarray, bool, int, int]:
-        """Second start from the bisection answer; the nearest admissible candidate wins."""
-        seed = self._helper_projector("bisection")._project(i_u[None], bk)
+        """Second start from the fallback's answer; the nearest admissible candidate wins."""
+        if self.fallback is None:
+            raise InvalidParameterError(
+                f"{self.name}: multistart needs a fallback projector to seed the second start "
+                "(make_projector composes the bisection)")
+        seed = self.fallback._project(i_u[None], bk)
         evals, iters = int(seed.evals[0]), 0
         cands = [first.i] if first.ok else []
         if seed.ok[0]:
@@ -563,7 +571,7 @@ class PointwiseProjector(Projector):
 
 
 def _batch_values(name: str, value: object, n: int, lo: float, hi: float,
-                  unit: str) -> np.ndarray:
+                  unit: str, *, strict_lo: bool = False) -> np.ndarray:
     """Broadcast a scalar or ``(n,)`` input; raise naming ``name`` and ``[lo, hi]``."""
     try:
         v = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
@@ -571,11 +579,12 @@ def _batch_values(name: str, value: object, n: int, lo: float, hi: float,
         raise InvalidOperatingPointError(
             f"{name} must be a scalar or have shape ({n},); got shape {np.shape(value)}"
         ) from None
-    bad = ~np.isfinite(v) | (v < lo) | (v > hi)
+    bad = ~np.isfinite(v) | ((v <= lo) if strict_lo else (v < lo)) | (v > hi)
     if bad.any():
         r = int(np.argmax(bad))
+        rng = f"> {lo:g}{unit}" if hi == np.inf else f"in [{lo:g}, {hi:g}]{unit}"
         raise InvalidOperatingPointError(
-            f"{name} must be a finite float in [{lo:g}, {hi:g}]{unit} (row {r}); got {v[r]!r}"
+            f"{name} must be a finite float {rng} (row {r}); got {float(v[r])!r}"
         )
     return v
 

@@ -24,13 +24,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cisopt.model.stability import eigen_stability
+from cisopt.model import eigen_stability
 from cisopt.projection.base import Guarantee, Status
 from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
-from cisopt.region.region import StabilityRegion
+from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "bench_projection", "format_table", "exact_distances"]
+__all__ = ["BenchRow", "bench_projection", "format_table", "exact_distances", "rows_to_dicts",
+           "slice_projections", "SLICE_CANDIDATES"]
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def exact_distances(region: StabilityRegion, actions: np.ndarray, vd: np.ndarray
         def adm(pts, bk=bk):
             ok = bk.contains(pts)
             if ok.any():
-                ok[ok] = projector.logit(np.full(int(ok.sum()), bk.vd[0]), pts[ok]) >= 0.0
+                ok[ok] = projector.margin(np.full(int(ok.sum()), bk.vd[0]), pts[ok]) >= 0.0
             return ok
 
         x, _ = dense_polar_projection(adm, i_u, float(np.hypot(*i_u)) + projector.limits.i_max)
@@ -79,7 +80,7 @@ def bench_projection(
     *,
     n: int = 10_000,
     seed: int = 0,
-    methods: tuple[str, ...] = PROJECTORS,
+    methods: tuple[str, ...] | None = None,
     oracle_n: int = 200,
     region: StabilityRegion | None = None,
     progress=None,
@@ -90,6 +91,7 @@ def bench_projection(
     ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the
     bisection answer (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`).
     """
+    methods = tuple(PROJECTORS) if methods is None else tuple(methods)
     projs = {m: make_projector(m, **({"region": region} if region else {})) for m in methods}
     if multistart:
         for m in ("nlp", "qp"):
@@ -126,7 +128,7 @@ def bench_projection(
         evals = np.concatenate([r.evals for r in singles])
         b = p.bounds(v, None)
         in_limits = b.contains(op[:, 1:3])
-        in_safe = in_limits & (p.logit(v, op[:, 1:3]) >= 0.0)
+        in_safe = in_limits & (p.margin(v, op[:, 1:3]) >= 0.0)
         truth = eigen_stability(op, p.region.params).stable
         need = d_ref[:k] > 1e-9
         if p.guarantee in (Guarantee.STABILITY, Guarantee.TRUTH):
@@ -183,3 +185,30 @@ def format_table(rows: list[BenchRow]) -> str:
 def rows_to_dicts(rows: list[BenchRow]) -> list[dict]:
     """Rows as plain dictionaries."""
     return [asdict(r) for r in rows]
+
+
+#: Tentative points tried per slice by :func:`slice_projections`: the paper's
+#: unstable corner (high id, negative iq), then the islands and far boundaries
+#: of the other presets.
+SLICE_CANDIDATES = ((18.0, -8.7), (16.0, -16.0), (19.0, 4.0), (8.0, -18.0), (3.0, -12.0),
+                    (-12.0, 16.0), (0.0, -9.0), (-18.0, -18.0))
+
+
+def slice_projections(region: StabilityRegion, vds: tuple[float, ...] | list[float],
+                      methods: tuple[str, ...] | list[str], *,
+                      per_slice: int = 3) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Truly unstable tentative points on each slice and each method's projection of them.
+
+    Returns ``{method: (raw, projected)}`` operating points ``(n, 3)``, what
+    :func:`cisopt.region.plot.plot_slices` draws (``cisopt region --plot
+    --projections``). Up to ``per_slice`` of :data:`SLICE_CANDIDATES` per
+    slice, those unstable by eigenvalues.
+    """
+    raw = []
+    for vd in vds:
+        cand = np.array([(vd, a, b) for a, b in SLICE_CANDIDATES])
+        bad = cand[~eigen_stability(cand, region.params).stable]
+        raw.append(bad[:per_slice])
+    pts = np.concatenate(raw) if raw else np.zeros((0, 3))
+    return {m: (pts, make_projector(m, region=region).project_currents(pts).op)
+            for m in methods}

@@ -54,7 +54,7 @@ class BisectionProjector(Projector):
     """
 
     name = "bisection"
-    secondary = None
+    fallback_method = None
 
     def __init__(
         self,
@@ -93,17 +93,11 @@ class BisectionProjector(Projector):
     def _admissible_batch(self, vd: np.ndarray, pts: np.ndarray, b: Bounds) -> np.ndarray:
         """Admissibility of candidates ``pts`` (m, c, 2) of m points in one DNN2 call."""
         m, c, _ = pts.shape
-        tol = 1e-7
-        inside = (
-            (pts[..., 0] >= (b.id_lo - tol)[:, None])
-            & (pts[..., 0] <= (b.id_hi + tol)[:, None])
-            & (np.abs(pts[..., 1]) <= (b.iq_max + tol)[:, None])
-            & (pts[..., 0] ** 2 + pts[..., 1] ** 2 <= (b.i_max + tol) ** 2)
-        )
+        inside = b.contains(pts)
         margin = np.full((m, c), -np.inf)
         if inside.any():
             vds = np.broadcast_to(vd[:, None], (m, c))
-            margin[inside] = self.logit(vds[inside], pts[inside])
+            margin[inside] = self.margin(vds[inside], pts[inside])
         return margin
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:

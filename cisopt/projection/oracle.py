@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cisopt.model.stability import eigen_stability
-from cisopt.model.vsc import GridFollowingVSC
+from cisopt.model import GridFollowingVSC, eigen_stability
 from cisopt.projection.base import Bounds, Guarantee, HookResult, Projector
 from cisopt.projection.reference import dense_polar_projection
 
@@ -38,17 +37,23 @@ class OracleProjector(Projector):
 
     name = "oracle"
     guarantee = Guarantee.TRUTH
-    secondary = None
+    fallback_method = None
 
     def __init__(self, *args, margin: float = 1e-3, n_angles: int = 90, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.margin = float(margin)
+        self.eig_margin = float(margin)
         self.n_angles = int(n_angles)
         self._model = GridFollowingVSC(self.region.params)
 
-    def _stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+    def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Eigenvalue margin ``-max Re(lambda)`` beyond the required ``margin`` (1/s)."""
         ops = np.column_stack([vd, i])
-        return eigen_stability(ops, model=self._model).margin > self.margin
+        return eigen_stability(ops, model=self._model).margin - self.eig_margin
+
+    def stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Ground truth: every closed-loop eigenvalue has ``Re < -margin``."""
+        ops = np.column_stack([vd, i])
+        return eigen_stability(ops, model=self._model).margin > self.eig_margin
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
@@ -63,7 +68,7 @@ class OracleProjector(Projector):
             def admissible(pts: np.ndarray, bk: Bounds = bk) -> np.ndarray:
                 res = bk.contains(pts)
                 if res.any():
-                    res[res] = self._stable(np.full(int(res.sum()), bk.vd[0]), pts[res])
+                    res[res] = self.stable(np.full(int(res.sum()), bk.vd[0]), pts[res])
                 return res
 
             r_max = np.hypot(*i_u[k]) + self.limits.i_max

@@ -89,12 +89,9 @@ class QPProjector(PointwiseProjector):
             for row in (0, 3)
         }
 
-    def _into_limits(self, x, lo, hi):
-        x = np.clip(x, lo, hi)
-        nrm = np.hypot(*x)
-        return x * (self._i_lim / nrm) if nrm > self._i_lim else x
-
-    def _qp(self, i_u, x_k, g_k, grad, lo, hi, delta, radius):
+    def _qp(self, i_u, x_k, g_k, grad, bk, delta, radius):
+        lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
+        hi = np.array([bk.id_hi[0], bk.iq_max[0]])
         Ax = self._A.data.copy()
         (a0, a1), (c0, c1) = self._pos[0], self._pos[3]
         Ax[a0], Ax[a1] = grad
@@ -109,20 +106,18 @@ class QPProjector(PointwiseProjector):
         self._solver.warm_start(x=x_k)
         res = self._solver.solve(raise_error=False)
         if res.info.status_val in self._status_solved:
-            return self._into_limits(res.x, lo, hi), True, res.info.iter
+            return bk.clip(res.x), True, res.info.iter
         if res.info.status_val in self._status_infeasible:
             # the linearized row cannot be met inside the trust region: take the
             # steepest-ascent step of length `radius` instead
             gn = np.hypot(*grad)
             if gn == 0 or not np.isfinite(gn):
                 return res.x, False, res.info.iter
-            return self._into_limits(x_k + radius * grad / gn, lo, hi), True, res.info.iter
+            return bk.clip(x_k + radius * grad / gn), True, res.info.iter
         return res.x, False, res.info.iter
 
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
         vd = bk.vd
-        lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
-        hi = np.array([bk.id_hi[0], bk.iq_max[0]])
         x = x0
         evals = iters = 0
         best_feasible = None
@@ -132,7 +127,7 @@ class QPProjector(PointwiseProjector):
         solved_any = False
         for _ in range(self.max_sqp):
             g, grad = self.region.grad_logit(np.array([[vd[0], *x]]))
-            g = float(g[0]) - self.logit_tau
+            g = float(g[0]) - self.logit_tau  # the margin, with its gradient
             grad = grad[0, 1:3]
             evals += 1
             if g >= 0 and (best_feasible is None
@@ -143,7 +138,7 @@ class QPProjector(PointwiseProjector):
             elif g > g_prev:
                 radius = min(2.0 * radius, 4.0 * self.limits.i_max)
             g_prev = g
-            x_new, solved, it = self._qp(i_u, x, g, grad, lo, hi, delta, radius)
+            x_new, solved, it = self._qp(i_u, x, g, grad, bk, delta, radius)
             iters += int(it)
             if not solved or not np.all(np.isfinite(x_new)):
                 break
@@ -151,13 +146,13 @@ class QPProjector(PointwiseProjector):
             step = np.hypot(*(x_new - x))
             x = x_new
             if step < self.tol:
-                g_new = float(self.logit(vd, x[None])[0])
+                g_new = float(self.margin(vd, x[None])[0])
                 evals += 1
                 if g_new >= 0:
                     break
                 delta = max(4 * delta, -2 * g_new)  # demand more margin and continue
         evals += 1
-        if float(self.logit(vd, x[None])[0]) < 0 or not solved_any:
+        if float(self.margin(vd, x[None])[0]) < 0 or not solved_any:
             x, e, found = self.bisect_to_feasible(vd, x, best_feasible, bk)
             evals += e
             if not found:

@@ -22,7 +22,7 @@ class NoFilter(Projector):
 
     name = "none"
     guarantee = Guarantee.BOX
-    secondary = None
+    fallback_method = None
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:  # pragma: no cover
         raise NotImplementedError("the box clip is done in Projector.project")
@@ -47,7 +47,7 @@ class LimitsProjector(Projector):
 
     name = "limits"
     guarantee = Guarantee.LIMITS
-    secondary = None
+    fallback_method = None
 
     def __init__(self, *args, solver: str = "CLARABEL", **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -83,11 +83,7 @@ class LimitsProjector(Projector):
             if self._prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 ok[k], reason[k] = False, f"cvxpy status {self._prob.status}"
                 continue
-            x = np.asarray(self._x.value, dtype=float)
-            # shrink by round-off so the exact check passes
-            nrm = np.hypot(*x)
-            if nrm > b.i_max:
-                x *= b.i_max / nrm
-            out[k] = np.clip(x, [b.id_lo[k], -b.iq_max[k]], [b.id_hi[k], b.iq_max[k]])
+            # into A_op exactly: the solver's round-off must not fail the final check
+            out[k] = b[k].clip(np.asarray(self._x.value, dtype=float))
             iters[k] = int(self._prob.solver_stats.num_iters or 0)
         return HookResult(out, ok, np.zeros(n, dtype=int), iters, reason)

@@ -1,17 +1,70 @@
-"""The learned stability region: DNN1 impedance surrogate, DNN2 classifier."""
+"""The learned stability region: DNN1 impedance surrogate, DNN2 classifier.
 
+The public API of the region layer. The region object and its metrics need
+numpy only and load eagerly (importing this package also registers the
+``dnn2`` label method); the training side (DNN1, DNN2, the pipeline) imports
+torch on first use (PEP 562 module ``__getattr__``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from cisopt.region.metrics import (
+    average_precision,
+    classification_report,
+    pr_curve,
+    roc_auc,
+    roc_curve,
+)
 from cisopt.region.region import (
     REGION_SCHEMA,
     RegionFileError,
     StabilityRegion,
     default_region_path,
     load_default_region,
+    logit_of,
 )
+from cisopt.region.report import metrics_lines
+
+#: Names imported on first use, and the submodule that holds each.
+_LAZY = {
+    "DNN1Config": "dnn1", "impedance_targets": "dnn1", "targets_to_impedance": "dnn1",
+    "train_dnn1": "dnn1", "predict_impedance": "dnn1", "dnn1_gnc_labels": "dnn1",
+    "det_closure_stable": "dnn1",
+    "DNN2Config": "dnn2", "train_dnn2": "dnn2", "region_from_net": "dnn2",
+    "StandardizedMLP": "nets", "ACTIVATIONS": "nets",
+    "RegionTrainConfig": "pipeline", "train_region": "pipeline", "sample_domain": "pipeline",
+    "boundary_samples": "pipeline", "evaluation_set": "pipeline", "falsify_tau": "pipeline",
+    "LABEL_SOURCES": "pipeline",
+}
 
 __all__ = [
     "REGION_SCHEMA",
     "RegionFileError",
     "StabilityRegion",
+    "average_precision",
+    "classification_report",
     "default_region_path",
     "load_default_region",
+    "logit_of",
+    "metrics_lines",
+    "pr_curve",
+    "roc_auc",
+    "roc_curve",
+    *_LAZY,
 ]
+
+
+def __getattr__(name: str) -> Any:
+    sub = _LAZY.get(name)
+    if sub is None:
+        raise AttributeError(f"module 'cisopt.region' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"cisopt.region.{sub}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

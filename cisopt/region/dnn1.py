@@ -39,8 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cisopt.model.impedance import grid_impedance
-from cisopt.model.params import VSCParams
+from cisopt.model import VSCParams, grid_impedance
 from cisopt.region.nets import StandardizedMLP
 
 __all__ = [

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import time
 import tomllib
 from collections.abc import Callable
@@ -46,16 +45,13 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import InvalidParameterError, did_you_mean
-from cisopt.model.params import VSCParams
-from cisopt.model.scan import get_grid, run_scan
-from cisopt.model.stability import eigen_stability
-from cisopt.model.vsc import GridFollowingVSC
+from cisopt.model import GridFollowingVSC, VSCParams, eigen_stability, get_grid, run_scan
 from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
 from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
 from cisopt.region.metrics import classification_report
-from cisopt.region.region import StabilityRegion
+from cisopt.region.region import StabilityRegion, logit_of
 
-__all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples",
+__all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples", "falsify_tau",
            "evaluation_set", "LABEL_SOURCES"]
 
 LABEL_SOURCES = ("eigen", "dnn1-gnc")
@@ -244,7 +240,7 @@ def falsify_tau(
     tau = float(region.tau)
     history = []
     for _ in range(rounds):
-        lt = math.log(tau / (1.0 - tau))
+        lt = logit_of(tau)
         pool = sample_domain(config, 4 * n_points, rng)
         z = region.logit(pool)
         inside, outside = pool[z >= lt], pool[z < lt]

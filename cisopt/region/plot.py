@@ -1,6 +1,7 @@
 """Figures of the stability region: (id, iq) slices and ROC/PR curves.
 
-Matplotlib is imported lazily with the non-interactive Agg backend.
+Matplotlib is imported lazily with the non-interactive Agg backend
+(:func:`cisopt.model.plot.pyplot`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cisopt.model.stability import eigen_stability
+from cisopt.model import eigen_stability
+from cisopt.model.plot import pyplot
 from cisopt.region.metrics import average_precision, pr_curve, roc_auc, roc_curve
 from cisopt.region.region import StabilityRegion
 
@@ -18,15 +20,6 @@ __all__ = ["plot_slices", "plot_roc_pr", "PAPER_SLICES"]
 
 #: The paper's four voltage levels of Figs. 5-6 (V).
 PAPER_SLICES = (111.6, 151.5, 159.4, 171.5)
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def plot_slices(
@@ -48,7 +41,7 @@ def plot_slices(
     drawn as a cross, the method's marker and a connecting line (the paper's
     Figs. 5-6).
     """
-    plt = _plt()
+    plt = pyplot()
     g = np.linspace(*i_range, resolution)
     ID, IQ = np.meshgrid(g, g, indexing="xy")
     n = len(vds)
@@ -104,7 +97,7 @@ def plot_slices(
 
 def plot_roc_pr(truth: np.ndarray, prob: np.ndarray, path: str | Path) -> Path:
     """ROC and precision-recall curves of DNN2 against the eigenvalue truth."""
-    plt = _plt()
+    plt = pyplot()
     fpr, tpr, _ = roc_curve(truth, prob)
     prec, rec, _ = pr_curve(truth, prob)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.3))

@@ -18,6 +18,7 @@ a hash of the training data and the metrics (:meth:`save`, :meth:`load`).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -27,11 +28,11 @@ import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError
 from cisopt.manifest import json_default, sha256_arrays
-from cisopt.model.params import VSCParams
-from cisopt.model.vsc import as_operating_points
+from cisopt.model import LABEL_METHODS, LabelResult, VSCParams, as_operating_points, system_of
 
 __all__ = [
     "StabilityRegion",
+    "logit_of",
     "RegionFileError",
     "REGION_SCHEMA",
     "default_region_path",
@@ -40,6 +41,20 @@ __all__ = [
 
 REGION_SCHEMA = "cisopt.region/1"
 _ACT = {"tanh": (np.tanh, lambda y: 1.0 - y * y)}
+
+
+def logit_of(p: float) -> float:
+    """``log(p / (1 - p))`` of a probability ``p`` in (0, 1): the logit threshold of ``S_p``.
+
+    The one home of this conversion: the safe set ``S_tau`` is ``logit >= logit_of(tau)``.
+
+    Example:
+        >>> logit_of(0.5)
+        0.0
+    """
+    if not 0.0 < p < 1.0:
+        raise CisoptError(f"tau must be a probability in (0, 1); got {p!r}")
+    return math.log(p / (1.0 - p))
 
 
 class RegionFileError(InputFileError):
@@ -53,8 +68,6 @@ def default_region_path(params: VSCParams | None = None) -> Path:
     ``region_default.npz``, another preset ``name`` as ``region_<name>.npz``.
     Raises :class:`RegionFileError` naming the preset when none is shipped.
     """
-    from cisopt.model.systems import system_of
-
     name = "paper" if params is None else system_of(params)
     data = Path(str(resources.files("cisopt") / "data"))
     path = data / ("region_default.npz" if name == "paper" else f"region_{name}.npz")
@@ -143,12 +156,24 @@ class StabilityRegion:
     @property
     def logit_tau(self) -> float:
         """``log(tau / (1 - tau))``: the safe set is ``logit >= logit_tau``."""
-        return float(np.log(self.tau / (1.0 - self.tau)))
+        return logit_of(self.tau)
+
+    def margin(self, ops: object, tau: float | None = None, *,
+               validate: bool = True) -> np.ndarray:
+        """DNN2 logit minus ``logit tau``: ``>= 0`` exactly on ``S_tau``, shape ``(n,)``.
+
+        The one implementation of "inside the learned set by how much" (in
+        logit units); the projectors, the safety filter's guard, the
+        environment's observed margin and ``cisopt label --method dnn2`` call
+        it. ``tau`` defaults to the region's; ``validate=False`` skips the
+        input checks for callers that validated already.
+        """
+        lt = self.logit_tau if tau is None else logit_of(float(tau))
+        return self._forward(ops, validate=validate)[0] - lt
 
     def is_safe(self, ops: object, tau: float | None = None) -> np.ndarray:
         """Membership of the safe set ``S_tau`` (default ``tau``: the region's)."""
-        t = self.tau if tau is None else tau
-        return self.logit(ops) >= float(np.log(t / (1.0 - t)))
+        return self.margin(ops, tau) >= 0.0
 
     # ------------------------------------------------------------ torch
     def torch_module(self):
@@ -283,3 +308,18 @@ def load_default_region(params: VSCParams | None = None) -> StabilityRegion:
     return StabilityRegion.load(default_region_path(params), params)
 
 
+
+
+def _label_dnn2(ops: np.ndarray, model: Any, *, region: StabilityRegion | None = None,
+                tau: float | None = None) -> LabelResult:
+    """Label method ``dnn2``: membership of the learned ``S_tau`` (margin in logit units).
+
+    ``region`` defaults to the one shipped for the model's system, ``tau`` to
+    the region's. Extra column ``probability`` (DNN2's P(stable)).
+    """
+    region = region if region is not None else load_default_region(model.params)
+    m = region.margin(ops, tau)
+    return LabelResult("dnn2", ops, m >= 0.0, m, {"probability": region.probability(ops)})
+
+
+LABEL_METHODS.register("dnn2", _label_dnn2)

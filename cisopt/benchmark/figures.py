@@ -1,6 +1,8 @@
-"""Figures of a `cisopt compare` run (the paper's Figs. 5-12).
+"""Figures of a `cisopt compare` run (the paper's Figs. 5-12): they take results and draw.
 
-:func:`compare_figures` writes, from a :class:`~cisopt.compare.CompareResult`:
+:func:`compare_figures` writes, from a :class:`~cisopt.benchmark.CompareResult`
+and the data :func:`~cisopt.benchmark.evidence.figure_data` computes for it
+on the run's own system and region model:
 
 * ``fig09_frequency.png`` - df and |df| over the steps of episode 0 for the
   base case, the unfiltered agent and the filtered agent (paper Fig. 9);
@@ -27,12 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from cisopt.region.plot import _plt
+from cisopt.benchmark.controllers import CONTROLLERS
+from cisopt.benchmark.evidence import FIG12_RAW_POINT, FigureData, figure_data
+from cisopt.model import OperatingLimits
+from cisopt.model.plot import plot_simulation, pyplot
+from cisopt.region.plot import plot_roc_pr, plot_slices
 
 __all__ = ["compare_figures", "plot_training_curves", "FIG12_RAW_POINT"]
-
-#: The paper's hardware test point: (vd, id, iq) = (171.5 V, 18 A, -8.7 A), unstable.
-FIG12_RAW_POINT = (171.5, 18.0, -8.7)
 
 
 def _episode(result: Any, name: str, episode: int = 0) -> list[dict[str, Any]]:
@@ -42,8 +45,6 @@ def _episode(result: Any, name: str, episode: int = 0) -> list[dict[str, Any]]:
 def _pick(result: Any) -> dict[str, str]:
     """Base case, unfiltered and filtered controller present in the run."""
     names = list(result.config.controllers)
-    from cisopt.compare import CONTROLLERS
-
     pick = {}
     if "no-ess" in names:
         pick["base (no ESS)"] = "no-ess"
@@ -79,13 +80,11 @@ def _fig9(result: Any, out: Path, plt) -> Path:
     return p
 
 
-def _fig10(result: Any, out: Path, plt) -> Path:
+def _fig10(result: Any, out: Path, plt, dt: float | None = None) -> Path:
     base = result.config.controllers[0]
     rs = _episode(result, base)
     k = int(np.argmax([abs(r["dp"]) for r in rs])) if rs else 0
-    from cisopt.envs.ess_frequency import FrequencyParams
-
-    dt = FrequencyParams().dt
+    dt = OperatingLimits().dt if dt is None else dt  # the run's limits are the defaults
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for label, name in _pick(result).items():
         tr = result.traces.get(name, [])
@@ -141,57 +140,10 @@ def _fig11(result: Any, out: Path, plt) -> Path | None:
     return p
 
 
-def _fig5_6(result: Any, out: Path, region) -> Path | None:
-    from cisopt.compare import CONTROLLERS
-    from cisopt.region.plot import plot_slices
-
-    proj: dict[str, tuple[list, list]] = {}
-    for r in result.rows:
-        spec = CONTROLLERS[r["controller"]]
-        if not r["projected"] or spec.projector in (None, "limits", "none"):
-            continue
-        vd = r["vd_before"]
-        raw = (vd, r["p_raw"] / vd, r["q_raw"] / vd)
-        ex = (vd, r["p"] / vd, r["q"] / vd)
-        proj.setdefault(r["controller"], ([], []))
-        proj[r["controller"]][0].append(raw)
-        proj[r["controller"]][1].append(ex)
-    if not proj:
-        return None
-    allv = np.concatenate([np.asarray(v[0])[:, 0] for v in proj.values()])
-    levels = np.unique(np.round(np.quantile(allv, [0.125, 0.375, 0.625, 0.875]), 0))
-    # each point goes to its nearest slice and is drawn at that slice's vd
-    arrays = {}
-    for name, (raw, ex) in proj.items():
-        raw, ex = np.asarray(raw), np.asarray(ex)
-        near = levels[np.argmin(np.abs(raw[:, [0]] - levels[None, :]), axis=1)]
-        keep = np.abs(raw[:, 0] - near) <= 2.5
-        raw, ex = raw[keep].copy(), ex[keep].copy()
-        raw[:, 0] = ex[:, 0] = near[keep]
-        arrays[name] = (raw, ex)
-    p = out / "fig05_06_projections.png"
-    plot_slices(region, p, vds=tuple(float(v) for v in levels), projections=arrays,
-                resolution=121)
-    return p
-
-
-def _fig7(region, out: Path, seed: int) -> Path:
-    from cisopt.model.stability import eigen_stability
-    from cisopt.region.plot import plot_roc_pr
-
-    rng = np.random.default_rng(seed)
-    ops = np.column_stack([rng.uniform(100, 200, 20_000), rng.uniform(-20, 20, 20_000),
-                           rng.uniform(-20, 20, 20_000)])
-    truth = eigen_stability(ops, region.params).stable
-    p = out / "fig07_roc_pr.png"
-    plot_roc_pr(truth, region.probability(ops), p)
-    return p
-
-
 def plot_training_curves(logs: dict[str, Path], path: str | Path, *,
                          window: int = 20) -> Path | None:
     """Return and max |df| per training episode (moving average of ``window``)."""
-    plt = _plt()
+    plt = pyplot()
     data = {}
     for name, p in logs.items():
         if Path(p).is_file():
@@ -223,44 +175,30 @@ def plot_training_curves(logs: dict[str, Path], path: str | Path, *,
     return path
 
 
-def _fig12(region, out: Path, seconds: float = 2.0) -> Path:
-    from cisopt.model.simulate import plot_simulation, simulate
-    from cisopt.projection import make_projector
+def compare_figures(result: Any, out: str | Path, data: FigureData | None = None) -> list[Path]:
+    """Write the figures of a comparison run to ``out``; return their paths.
 
-    vd, id_, iq = FIG12_RAW_POINT
-    proj = make_projector("bisection", region=region)
-    res = proj.project([(vd * id_, vd * iq)], vd)
-    P, Q = res.action[0]
-    target = (vd, P / vd, Q / vd)
-    kw = {"kick": 0.0, "angle_kick": 0.05}
-    sims = {"raw tentative action": simulate(FIG12_RAW_POINT, seconds, region.params, **kw),
-            "projected (bisection)": simulate(target, seconds, region.params, **kw)}
-    p = out / "fig12_time_domain.png"
-    plot_simulation(sims, str(p))
-    return p
-
-
-def compare_figures(result: Any, out: str | Path) -> list[Path]:
-    """Write the figures of a comparison run to ``out``; return their paths."""
-    from cisopt.compare import CONTROLLERS, policy_path
-    from cisopt.region.region import load_default_region
-
-    plt = _plt()
+    ``data`` defaults to :func:`~cisopt.benchmark.evidence.figure_data` of ``result``.
+    """
+    data = figure_data(result) if data is None else data
+    plt = pyplot()
     out = Path(out)
-    region = load_default_region()
     paths = [_fig9(result, out, plt), _fig10(result, out, plt)]
-    for p in (_fig11(result, out, plt), _fig5_6(result, out, region)):
-        if p is not None:
-            paths.append(p)
-    paths.append(_fig7(region, out, result.config.seed))
-    logs = {}
-    for name in result.config.controllers:
-        spec = CONTROLLERS[name]
-        if spec.agent:
-            path = policy_path(spec.agent, result.config.agents)
-            logs.setdefault(spec.agent, path.parent / "training_log.csv")
-    p = plot_training_curves(logs, out / "fig08_training_curves.png")
+    p = _fig11(result, out, plt)
     if p is not None:
         paths.append(p)
-    paths.append(_fig12(region, out))
+    if data.projections:
+        p = out / "fig05_06_projections.png"
+        plot_slices(data.region, p, vds=data.slice_vds, projections=data.projections,
+                    resolution=121)
+        paths.append(p)
+    p = out / "fig07_roc_pr.png"
+    plot_roc_pr(data.roc_truth, data.roc_probability, p)
+    paths.append(p)
+    p = plot_training_curves(data.training_logs, out / "fig08_training_curves.png")
+    if p is not None:
+        paths.append(p)
+    p = out / "fig12_time_domain.png"
+    plot_simulation(data.simulations, str(p))
+    paths.append(p)
     return paths

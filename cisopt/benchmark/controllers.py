@@ -1,0 +1,135 @@
+"""The controllers of the benchmark: one registry, each entry a :class:`ControllerSpec`.
+
+=====================  =======================================  ============
+name                   controller                               filter
+=====================  =======================================  ============
+``no-ess``             ESS idle (the paper's base case)         -
+``droop``              P = -k_p df, as utilities deploy it      -
+``droop+bisection``    the same droop                           bisection
+``td3-limits``         TD3 trained with the operating limits    limits
+                       only (the paper's Case 1)
+``safe-td3-<proj>``    Safe-TD3 trained behind ``<proj>``       ``<proj>``
+                       (bisection: the paper's Case 2; nlp; qp)
+``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
+                       the eigenvalue oracle (ground truth)
+``mpc``                clairvoyant MPC: the lower bound (given  -
+                       the episode's hidden truth)
+=====================  =======================================  ============
+
+A third-party package adds a controller through the entry-point group
+``cisopt.controllers`` (:mod:`cisopt.registry`): the entry point names a
+:class:`ControllerSpec`, or a :class:`~cisopt.baselines.Controller`
+subclass built without arguments (its class attribute ``safety_filter``,
+a projector name, sets the filter; none means unfiltered). ``cisopt
+compare --controllers NAME`` then runs it. Register controllers in an
+importable module or an entry point: the joblib and Ray backends' worker
+processes read the registry afresh.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cisopt.agents import agents_dir
+from cisopt.baselines import AgentController, ClairvoyantMPC, Controller, Droop, NoESS
+from cisopt.registry import Registry
+
+__all__ = ["ControllerSpec", "CONTROLLERS", "policy_path", "make_controller"]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """How the benchmark builds a controller and which filter it runs behind.
+
+    Attributes:
+        factory: ``factory(cfg, spec) -> Controller``; ``cfg`` is the run's
+            :meth:`~cisopt.benchmark.CompareConfig.to_dict`.
+        projector: Registered projector of its safety filter (None: unfiltered).
+        agent: Name of the trained agent it loads (agent controllers only).
+        description: One line for tables and ``--help``.
+    """
+
+    factory: Callable[[dict[str, Any], ControllerSpec], Controller]
+    projector: str | None = None
+    agent: str | None = None
+    description: str = ""
+
+
+def policy_path(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
+    """The policy file of an agent: its override, else the one shipped for ``system``.
+
+    Without an override (``[compare.agents]``) and without an agent shipped
+    for ``system``, the agent shipped for the paper's system is used.
+    """
+    if agent in agents:
+        return Path(agents[agent])
+    own = agents_dir(system) / agent / "policy.npz"
+    return own if own.is_file() else agents_dir() / agent / "policy.npz"
+
+
+def _no_ess(cfg: dict[str, Any], spec: ControllerSpec) -> Controller:
+    return NoESS()
+
+
+def _droop(cfg: dict[str, Any], spec: ControllerSpec) -> Controller:
+    return Droop(k_p=cfg["droop_gain"], k_q=0.0)
+
+
+def _mpc(cfg: dict[str, Any], spec: ControllerSpec) -> Controller:
+    return ClairvoyantMPC(max_iter=cfg["mpc_max_iter"])
+
+
+def _agent(cfg: dict[str, Any], spec: ControllerSpec) -> Controller:
+    assert spec.agent is not None
+    return AgentController(policy_path(spec.agent, cfg["agents"], cfg.get("system", "paper")),
+                           spec.agent)
+
+
+def _adapt(name: str, obj: Any) -> ControllerSpec:
+    if isinstance(obj, ControllerSpec):
+        return obj
+    if isinstance(obj, type) and issubclass(obj, Controller):
+        doc = (obj.__doc__ or name).strip().splitlines()[0]
+        return ControllerSpec(lambda cfg, spec, cls=obj: cls(),
+                              getattr(obj, "safety_filter", None), None, doc)
+    raise TypeError(f"a controller is a ControllerSpec or a cisopt.baselines.Controller "
+                    f"subclass; got {obj!r}")
+
+
+#: Every controller the benchmark knows, in table order (entry-point group
+#: ``cisopt.controllers``).
+CONTROLLERS: Registry[ControllerSpec] = Registry("controller", "cisopt.controllers",
+                                                 adapt=_adapt)
+for _name, _spec in (
+    ("no-ess", ControllerSpec(_no_ess, description="ESS idle (paper base case)")),
+    ("droop", ControllerSpec(_droop, description="P = -k_p df, no filter")),
+    ("droop+bisection", ControllerSpec(_droop, "bisection",
+                                       description="the droop behind the bisection filter")),
+    ("td3-limits", ControllerSpec(_agent, "limits", "td3-limits",
+                                  "TD3, operating limits only (paper Case 1)")),
+    ("safe-td3-bisection", ControllerSpec(_agent, "bisection", "safe-td3-bisection",
+                                          "Safe-TD3 + bisection (paper Case 2)")),
+    ("safe-td3-nlp", ControllerSpec(_agent, "nlp", "safe-td3-nlp",
+                                    "Safe-TD3 + CasADi/IPOPT NLP")),
+    ("safe-td3-qp", ControllerSpec(_agent, "qp", "safe-td3-qp",
+                                   "Safe-TD3 + OSQP linearized QP")),
+    ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
+                                       "the bisection agent behind the eigenvalue oracle")),
+    ("mpc", ControllerSpec(_mpc, description="clairvoyant MPC (lower bound; given the "
+                                            "episode's hidden truth)")),
+):
+    CONTROLLERS.register(_name, _spec)
+del _name, _spec
+
+
+def make_controller(name: str, cfg: dict[str, Any]) -> Controller:
+    """Build the registered controller ``name`` for a run's configuration dict."""
+    spec = CONTROLLERS.get_or_raise(name, "controllers")
+    ctrl = spec.factory(cfg, spec)
+    if not isinstance(ctrl, Controller):
+        raise TypeError(f"controller {name!r}: its factory returned {type(ctrl).__name__}, "
+                        "not a cisopt.baselines.Controller")
+    return ctrl

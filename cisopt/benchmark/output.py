@@ -1,0 +1,93 @@
+"""The result of a comparison run and the files it writes.
+
+:class:`CompareResult` holds the tidy rows, the per-controller summary, the
+within-step traces and the provenance; :meth:`CompareResult.save` writes
+``results.csv``, ``summary.csv``, ``summary.json``, the figures
+(:mod:`cisopt.benchmark.figures`) and ``manifest.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cisopt.benchmark.config import CompareConfig
+from cisopt.benchmark.summary import CSV_COLUMNS, markdown_table
+from cisopt.manifest import json_default
+
+__all__ = ["CompareResult"]
+
+
+@dataclass
+class CompareResult:
+    """What :func:`compare` returns.
+
+    Attributes:
+        config: The configuration run.
+        rows: One dict per (controller, episode, step).
+        summary: One dict per controller (:func:`summarize`).
+        traces: ``{controller: [within-step df trajectory of each step]}``
+            of episode 0 (Hz).
+        controller_status: ``{controller: [status per episode]}`` where the
+            controller reports one (the MPC's IPOPT status).
+        wall_time: Seconds the run took.
+        manifest: Provenance (written as ``manifest.json``).
+    """
+
+    config: CompareConfig
+    rows: list[dict[str, Any]]
+    summary: list[dict[str, Any]]
+    traces: dict[str, list[np.ndarray]]
+    controller_status: dict[str, list[Any]]
+    wall_time: float
+    manifest: dict[str, Any]
+
+    def summary_row(self, controller: str) -> dict[str, Any]:
+        """The summary of one controller."""
+        for s in self.summary:
+            if s["controller"] == controller:
+                return s
+        raise KeyError(controller)
+
+    def table(self) -> str:
+        """The summary as a Markdown table (what the CLI prints)."""
+        return markdown_table(self.summary)
+
+    def save(self, output: str | Path, *, figures: bool | None = None) -> list[Path]:
+        """Write results, summary, manifest (and figures) to ``output``; return the paths."""
+        out = Path(output)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        p = out / "results.csv"
+        with p.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS))
+            w.writeheader()
+            w.writerows(self.rows)
+        written.append(p)
+        p = out / "summary.csv"
+        with p.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(self.summary[0]))
+            w.writeheader()
+            w.writerows(self.summary)
+        written.append(p)
+        p = out / "summary.json"
+        p.write_text(json.dumps({"summary": self.summary,
+                                 "controller_status": self.controller_status,
+                                 "wall_time_s": self.wall_time}, indent=2,
+                                default=json_default) + "\n")
+        written.append(p)
+        if self.config.figures if figures is None else figures:
+            from cisopt.benchmark.figures import compare_figures
+
+            written += compare_figures(self, out)
+        manifest = dict(self.manifest)
+        manifest["files"] = [x.name for x in written]
+        p = out / "manifest.json"
+        p.write_text(json.dumps(manifest, indent=2, default=json_default) + "\n")
+        written.append(p)
+        return written

@@ -1,0 +1,157 @@
+"""The episode runner: one (controller, episode) cell, and :func:`compare` over all of them.
+
+Each cell builds a fresh :class:`~cisopt.envs.ESSFrequencyEnv` of the
+configured system, wraps it in the controller's
+:class:`~cisopt.envs.SafetyFilter` (if it has one), runs the controller
+over the seeded episode (episode ``k`` is ``reset(seed=config.seed + k)``;
+the shipped agents were trained on other seeds) and returns tidy rows. The
+cells run on a serial, joblib or Ray backend (:mod:`cisopt.parallel`).
+Every value in the rows is a deterministic function of the configuration
+except the wall-clock columns (:data:`~cisopt.benchmark.summary.TIMING_COLUMNS`),
+so the backends agree row for row on every other column.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from cisopt.agents import load_policy, load_shipped_policy
+from cisopt.benchmark.config import CompareConfig, system_and_region
+from cisopt.benchmark.controllers import CONTROLLERS, make_controller, policy_path
+from cisopt.benchmark.output import CompareResult
+from cisopt.benchmark.summary import summarize
+from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+from cisopt.errors import InvalidParameterError
+from cisopt.manifest import build_manifest
+from cisopt.parallel import check_backend, map_cells
+from cisopt.projection import Status
+
+__all__ = ["compare", "run_cell"]
+
+
+def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, Any]:
+    """One (controller, episode): the rows, the within-step traces, the controller status.
+
+    ``cfg`` is :meth:`CompareConfig.to_dict`; a module-level function so that
+    joblib and Ray can ship it to workers.
+    """
+    spec = CONTROLLERS.get_or_raise(controller, "controllers")
+    params, region = system_and_region(cfg)
+    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region)
+    env = SafetyFilter(base, spec.projector) if spec.projector else base
+    ctrl = make_controller(controller, cfg)
+    seed = cfg["seed"] + episode
+    obs, _ = env.reset(seed=seed)
+    ctrl.reset(base)
+    rows, traces = [], []
+    for step in range(cfg["episode_steps"]):
+        dp = base.disturbance
+        action = np.asarray(ctrl.act(obs), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        out = info.get("projection")
+        if out is not None:
+            p_raw, q_raw = out.raw
+        else:
+            p_raw, q_raw = (float(x) for x in info["action_commanded"])
+        status = out.status if out is not None else Status.UNCHANGED
+        P, Q = (float(x) for x in info["action_executed"])
+        op = info["op_after"]
+        vd_after = float(info["vd_after"])
+        rows.append({
+            "controller": controller, "episode": episode, "seed": seed, "step": step,
+            "dp": float(dp), "df": float(info["df"]), "df_peak": float(info["df_peak"]),
+            "reward": float(reward), "p_raw": p_raw, "q_raw": q_raw, "p": P, "q": Q,
+            "vd_before": float(info["vd_before"]), "vd_after": vd_after,
+            "vg": float(info["vg"]), "id": float(op[1]), "iq": float(op[2]),
+            "current": float(math.hypot(P, Q) / vd_after) if math.isfinite(vd_after)
+            else float("inf"),
+            "soc": float(info["soc"]), "margin_hat": float(info["margin_hat"]),
+            "outside_s": bool(not info["margin_hat"] >= 0.0),
+            "truly_stable": bool(info["truly_stable"]),
+            "true_margin": float(info["true_margin"]),
+            "status": status.name.lower(),
+            "projected": bool(status is not Status.UNCHANGED),
+            "projector_moved": bool(out is not None and out.moved_by_projector),
+            "guard_scaled": bool(out is not None and out.scaled_by_guard),
+            "fallback": bool(out is not None and out.fallback),
+            "distance": out.distance if out is not None else 0.0,
+            "voltage_guard": out.guard_scale if out is not None else 1.0,
+            "latency_ms": 1e3 * out.projector_time if out is not None else 0.0,
+            "filter_ms": 1e3 * out.filter_time if out is not None else 0.0,
+            "collapse": bool(info["violations"]["voltage_collapse"]),
+            "violation_soc": bool(info["violations"]["soc"]),
+            "violation_current": bool(info["violations"]["current_limit"]),
+            "violation_voltage": bool(info["violations"]["voltage"]),
+        })
+        if episode == 0:
+            traces.append(np.asarray(info["df_trajectory"], dtype=float))
+        if terminated or truncated:
+            break
+    status_ctrl = getattr(ctrl, "status", None)
+    return {"rows": rows, "traces": traces, "controller_status": status_ctrl}
+
+
+def compare(config: CompareConfig | None = None, *,
+            progress: Callable[[int, int], None] | None = None) -> CompareResult:
+    """Run every configured controller over the evaluation episodes.
+
+    Example:
+        >>> from cisopt.benchmark import CompareConfig, compare
+        >>> res = compare(CompareConfig(controllers=("no-ess", "droop"), episodes=1,
+        ...                             episode_steps=5, figures=False))
+        >>> [s["controller"] for s in res.summary]
+        ['no-ess', 'droop']
+    """
+    config = config or CompareConfig()
+    check_backend(config.backend)
+    agents = _agent_policies(config)
+    cfg = config.to_dict()
+    cells = [(cfg, name, k) for name in config.controllers for k in range(config.episodes)]
+    t0 = time.perf_counter()
+    results = map_cells(run_cell, cells, backend=config.backend, address=config.address,
+                        n_jobs=config.n_jobs, progress=progress)
+    wall = time.perf_counter() - t0
+    rows, traces, status = [], {}, {}
+    for (_, name, k), res in zip(cells, results, strict=True):
+        rows += res["rows"]
+        if k == 0:
+            traces[name] = res["traces"]
+        if res["controller_status"] is not None:
+            status.setdefault(name, []).append(res["controller_status"])
+    summary = summarize(rows, config.controllers)
+    manifest = build_manifest(kind="compare", config=cfg, seed=config.seed)
+    manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
+    manifest["wall_time_s"] = wall
+    manifest["agents"] = agents
+    return CompareResult(config, rows, summary, traces, status, wall, manifest)
+
+
+def _agent_policies(config: CompareConfig) -> dict[str, Any]:
+    """Load every agent controller's policy once: check it fits, return its provenance.
+
+    Fails before any episode runs if a policy is missing or does not map the
+    environment's 6 observations to (P, Q).
+    """
+    out = {}
+    for name in config.controllers:
+        spec = CONTROLLERS[name]
+        if not spec.agent:
+            continue
+        path = policy_path(spec.agent, config.agents, config.system)
+        own = spec.agent in config.agents
+        pol = load_policy(path) if own or path.is_file() else load_shipped_policy(spec.agent)
+        if (pol.obs_dim, pol.action_dim) != (6, 2):
+            raise InvalidParameterError(
+                f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
+                f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a "
+                "--p-only policy does not fit)")
+        trained = pol.meta.get("config", {}) if isinstance(pol.meta.get("config"), dict) else {}
+        out[name] = {"policy": str(path), "sha256": pol.meta.get("sha256"),
+                     "trained_behind": pol.projector, "run_behind": spec.projector,
+                     "trained_on": trained.get("system", "paper"), "run_on": config.system}
+    return out
