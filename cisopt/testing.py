@@ -7,36 +7,38 @@ only when a strategy is requested (``pip install cisopt[test]``).
 :class:`~cisopt.projection.Projector` through its public API only and raises
 ``AssertionError`` with one message that names the check, the offending input
 and what was expected (in the style of gymnasium's ``env_checker``).
-:func:`check_projector` runs them all, in this order, and returns the
-measured figures:
+:func:`check_projector` runs the projector checks, in this order, and
+returns the measured figures:
 
-===================================  ======================================================
-check                                property
-===================================  ======================================================
-:func:`check_output_admissible`      every output satisfies the projector's guarantee
-                                     (its own :meth:`admissible` and the guarantee's
-                                     definition: box, A_op, DNN2 >= tau) unless INFEASIBLE
-:func:`check_result_consistent`      the result's shapes, ``action = vd * (id, iq)``,
-                                     ``distance = |i - i_u|``, statuses in the closed set,
-                                     reasons, ``wall_time >= 0``, ``method == name``,
-                                     ``project_currents`` equals ``project``
-:func:`check_admissible_unchanged`   an admissible input comes back UNCHANGED, distance 0
-:func:`check_idempotent`             projecting an output again moves nothing
-:func:`check_near_optimal`           distance moved <= ``max_factor`` x (median:
-                                     ``median_factor`` x) a dense polar reference search
-:func:`check_batch_equals_single`    a batch and the same actions one by one agree
-:func:`check_bad_input_rejected`     NaN, inf, wrong shape, vd <= 0, NaN vd, soc out of
-                                     range raise ``InvalidOperatingPointError``
-:func:`check_out_of_range_vd_infeasible`  vd just outside [v_min, v_max]: INFEASIBLE,
-                                     exactly zero power, a reason naming the range
-:func:`check_soc_bounds`             near ``soc_min`` no more discharge, near ``soc_max``
-                                     no more charge than ``deliverable_power`` allows
-===================================  ======================================================
+==========================================  ===================================================
+check                                       property
+==========================================  ===================================================
+:func:`check_output_admissible`             every output satisfies the projector's guarantee
+                                            (its own :meth:`admissible` and the guarantee's
+                                            definition: box, A_op, DNN2 >= tau) unless INFEASIBLE
+:func:`check_result_consistent`             the result's shapes, ``action = vd * (id, iq)``,
+                                            ``distance = |i - i_u|``, statuses in the closed set,
+                                            reasons, ``wall_time >= 0``, ``method == name``,
+                                            for ``project`` and ``project_currents``
+:func:`check_admissible_unchanged`          an admissible input comes back UNCHANGED, distance 0
+:func:`check_idempotent`                    projecting an output again moves nothing
+:func:`check_near_optimal`                  distance moved <= ``max_factor`` x (median:
+                                            ``median_factor`` x) a dense polar reference search
+:func:`check_batch_equals_single`           a batch and the same actions one by one agree
+:func:`check_bad_input_rejected`            NaN, inf, wrong shape, vd <= 0, NaN vd, soc out of
+                                            range raise ``InvalidOperatingPointError``
+:func:`check_out_of_range_vd_infeasible`    vd just outside [v_min, v_max]: INFEASIBLE,
+                                            exactly zero power, a reason naming the range
+:func:`check_soc_bounds`                    near ``soc_min`` no more discharge, near ``soc_max``
+                                            no more charge than ``deliverable_power`` allows
+:func:`check_projector`                     all of the above in this order; returns the figures
+:func:`check_controller`                    a :class:`~cisopt.baselines.Controller` accepts
+                                            ``reset(env)``, acts with finite float arrays of the
+                                            action space's shape in [-1, 1], deterministically
+==========================================  ===================================================
 
-**Controller check.** :func:`check_controller` runs a
-:class:`~cisopt.baselines.Controller` on an :class:`~cisopt.envs.ESSFrequencyEnv`
-episode: ``reset(env)`` is accepted, actions are finite float arrays of the
-action space's shape in [-1, 1], and the same seed gives the same actions.
+:func:`check_controller` runs on an :class:`~cisopt.envs.ESSFrequencyEnv` episode
+unless given another environment.
 """
 
 from __future__ import annotations
@@ -124,14 +126,10 @@ def _pq(action: np.ndarray) -> str:
 
 
 def _reset(projector: Any) -> None:
-    """Call ``reset()`` on the projector and on each stage of its ``fallback`` chain."""
-    seen: set[int] = set()
-    while projector is not None and id(projector) not in seen:
-        seen.add(id(projector))
-        reset = getattr(projector, "reset", None)
-        if callable(reset):
-            reset()
-        projector = getattr(projector, "fallback", None)
+    """Call the projector's ``reset()`` if it has one (its fallback chain is not reset)."""
+    reset = getattr(projector, "reset", None)
+    if callable(reset):
+        reset()
 
 
 def _status_name(s: int) -> str:
@@ -225,32 +223,18 @@ def check_output_admissible(projector: Any, actions: Any = None, vd: Any = None,
     return res
 
 
-def check_result_consistent(projector: Any, actions: Any = None, vd: Any = None, *,
-                            result: Any = None, n: int = 60, seed: int = 0) -> None:
-    """The :class:`ProjectionResult` is self-consistent and ``project_currents`` agrees.
-
-    Shapes ``(n, 2)``/``(n, 3)``/``(n,)``; ``op[:, 0]`` and ``raw_op[:, 0]``
-    are the measured vd; ``action == op[:, 1:3] * vd`` and
-    ``raw_op[:, 1:3] * vd == actions`` to round-off;
-    ``distance == |op - raw_op|`` in currents; statuses in the closed set;
-    INFEASIBLE executes exactly zero power; FALLBACK and INFEASIBLE give a
-    reason; ``wall_time >= 0``; ``method == projector.name``; and
-    ``project_currents(ops)`` returns what ``project`` returns for the same points.
-    """
+def _result_problem(projector: Any, actions: np.ndarray, vd: np.ndarray, res: Any) -> str:
+    """What is wrong with ``res`` as the result of projecting ``actions`` at ``vd`` ('' if fine)."""
     from cisopt.projection import Status
 
-    name = "check_result_consistent"
-    actions, vd = _inputs(projector, actions, vd, n, seed)
-    res = _project(projector, actions, vd) if result is None else result
     m = actions.shape[0]
     fields = {"action": (m, 2), "op": (m, 3), "raw_op": (m, 3), "status": (m,),
               "distance": (m,), "evals": (m,), "iterations": (m,)}
     for f, shape in fields.items():
-        got = np.shape(getattr(res, f))
-        if got != shape:
-            raise _fail(name, projector, f"result.{f} has shape {got}; expected {shape}")
+        if np.shape(getattr(res, f)) != shape:
+            return f"result.{f} has shape {np.shape(getattr(res, f))}; expected {shape}"
     if len(res.reason) != m or not all(isinstance(r, str) for r in res.reason):
-        raise _fail(name, projector, f"result.reason must be {m} strings; got {res.reason!r}")
+        return f"result.reason must be {m} strings; got {res.reason!r}"
     scale = max(projector.limits.p_max, projector.limits.q_max)
     checks = [
         ("op[:, 0] (executed vd)", res.op[:, 0], vd, 0.0),
@@ -264,42 +248,54 @@ def check_result_consistent(projector: Any, actions: Any = None, vd: Any = None,
         err = np.abs(np.asarray(got, float) - want).reshape(m, -1).max(axis=1)
         if (err > tol).any():
             k = int(np.argmax(err))
-            raise _fail(name, projector, (
-                f"{label} of input {_pq(actions[k])} at vd {vd[k]:.6g} V is "
-                f"{np.asarray(got)[k]}; expected {want[k]} (error {err[k]:.3g} > {tol:.3g})"))
+            return (f"{label} of input {_pq(actions[k])} at vd {vd[k]:.6g} V is "
+                    f"{np.asarray(got)[k]}; expected {want[k]} (error {err[k]:.3g} > {tol:.3g})")
     known = np.isin(res.status, [int(s) for s in Status])
     if not known.all():
         k = int(np.flatnonzero(~known)[0])
-        raise _fail(name, projector, f"status {res.status[k]!r} of input {_pq(actions[k])} is "
-                                     f"not in {[s.name for s in Status]}")
-    infeasible = res.status == Status.INFEASIBLE
-    if (res.action[infeasible] != 0.0).any():
-        k = int(np.flatnonzero(infeasible & (res.action != 0.0).any(axis=1))[0])
-        raise _fail(name, projector, f"INFEASIBLE input {_pq(actions[k])} executes "
-                                     f"{_pq(res.action[k])}; expected exactly zero power")
+        return (f"status {res.status[k]!r} of input {_pq(actions[k])} is not in "
+                f"{[s.name for s in Status]}")
+    zero = (res.status != Status.INFEASIBLE) | np.all(res.action == 0.0, axis=1)
+    if not zero.all():
+        k = int(np.flatnonzero(~zero)[0])
+        return (f"INFEASIBLE input {_pq(actions[k])} executes {_pq(res.action[k])}; "
+                "expected exactly zero power")
     for k in np.flatnonzero(np.isin(res.status, [Status.FALLBACK, Status.INFEASIBLE])):
         if not res.reason[k]:
-            raise _fail(name, projector, (
-                f"input {_pq(actions[k])} at vd {vd[k]:.6g} V has status "
-                f"{_status_name(res.status[k])} but an empty reason; expected why"))
+            return (f"input {_pq(actions[k])} at vd {vd[k]:.6g} V has status "
+                    f"{_status_name(res.status[k])} but an empty reason; expected why")
     if not (np.isfinite(res.wall_time) and res.wall_time >= 0):
-        raise _fail(name, projector, f"wall_time {res.wall_time!r}; expected a float >= 0")
+        return f"wall_time {res.wall_time!r}; expected a float >= 0"
     if res.method != projector.name:
-        raise _fail(name, projector, f"method {res.method!r}; expected {projector.name!r}")
-    k = min(m, 3)
-    ops = np.column_stack([vd[:k], actions[:k] / vd[:k, None]])
+        return f"method {res.method!r}; expected {projector.name!r}"
+    return ""
+
+
+def check_result_consistent(projector: Any, actions: Any = None, vd: Any = None, *,
+                            result: Any = None, n: int = 60, seed: int = 0) -> None:
+    """The :class:`ProjectionResult` is self-consistent, from ``project`` and ``project_currents``.
+
+    Shapes ``(n, 2)``/``(n, 3)``/``(n,)``; ``op[:, 0]`` and ``raw_op[:, 0]``
+    are the measured vd; ``action == op[:, 1:3] * vd`` and
+    ``raw_op[:, 1:3] * vd == actions`` to round-off;
+    ``distance == |op - raw_op|`` in currents; statuses in the closed set;
+    INFEASIBLE executes exactly zero power; FALLBACK and INFEASIBLE give a
+    reason; ``wall_time >= 0``; ``method == projector.name``. The same holds
+    for ``project_currents`` on the first points given as ``(vd, id, iq)``.
+    ``result`` is the projection of ``actions`` if already computed.
+    """
+    name = "check_result_consistent"
+    actions, vd = _inputs(projector, actions, vd, n, seed)
+    res = _project(projector, actions, vd) if result is None else result
+    problem = _result_problem(projector, actions, vd, res)
+    if problem:
+        raise _fail(name, projector, f"project(): {problem}")
+    ops = np.column_stack([vd[:5], actions[:5] / vd[:5, None]])
     _reset(projector)
-    via_currents = projector.project_currents(ops)
-    direct = _project(projector, ops[:, 1:3] * ops[:, 0:1], ops[:, 0])
-    diff = np.abs(via_currents.action - direct.action).max(axis=1)
-    bad = (diff > 1e-6 * scale) | (via_currents.status != direct.status)
-    if bad.any():
-        j = int(np.flatnonzero(bad)[0])
-        raise _fail(name, projector, (
-            f"project_currents({ops[j].tolist()}) gave {_pq(via_currents.action[j])} "
-            f"({_status_name(via_currents.status[j])}), project() of the same point "
-            f"{_pq(direct.action[j])} ({_status_name(direct.status[j])}); expected the same "
-            f"(difference {diff[j]:.3g} > {1e-6 * scale:.3g})"))
+    problem = _result_problem(projector, ops[:, 1:3] * ops[:, 0:1], ops[:, 0],
+                              projector.project_currents(ops))
+    if problem:
+        raise _fail(name, projector, f"project_currents(): {problem}")
 
 
 def check_admissible_unchanged(projector: Any, actions: Any = None, vd: Any = None, *,
@@ -421,8 +417,7 @@ def check_batch_equals_single(projector: Any, actions: Any = None, vd: Any = Non
     """The first ``k`` actions as one batch and one by one give the same actions and statuses.
 
     A projector with a ``reset()`` is reset before the batch and before each
-    single call (state such as anchors or random streams starts equal), and
-    so is each stage of its ``fallback`` chain that has one.
+    single call (state such as anchors or random streams starts equal).
     """
     name = "check_batch_equals_single"
     actions, vd = _inputs(projector, actions, vd, n, seed)

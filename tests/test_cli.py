@@ -193,9 +193,15 @@ def test_project_single_and_csv(tmp_path, capsys):
     ops = np.array([[float(r["vd"]), float(r["id"]), float(r["iq"])] for r in rows])
     assert region.is_safe(ops).all()
     assert (tmp_path / "proj.csv.manifest.json").exists()
+    # a measured vd outside the operating range: no admissible action, zero power, the reason
     assert main(["project", "--method", "bisection", "--vd", "250", "--id", "1",
+                 "--iq", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "-> (0, 0) A" in out and "infeasible" in out and "outside [100, 200] V" in out
+    # a vd that is not a measurement at all is bad input
+    assert main(["project", "--method", "bisection", "--vd", "nan", "--id", "1",
                  "--iq", "1"]) == 2
-    assert "vd must be a finite float in [100, 200] V" in capsys.readouterr().err
+    assert "vd must be a finite float > 0 V" in capsys.readouterr().err
 
 
 def test_bench_projection_small(tmp_path, capsys):

@@ -10,8 +10,8 @@ import pytest
 
 import cisopt  # noqa: F401  (registers the environment)
 from cisopt.envs import ESSFrequencyEnv, SafetyFilter
-from cisopt.model import solve_pcc_voltage
 from cisopt.errors import InvalidParameterError
+from cisopt.model import solve_pcc_voltage
 from cisopt.projection import Status
 
 

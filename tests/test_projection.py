@@ -87,15 +87,15 @@ def test_solver_failure_falls_back_and_says_so(projectors):
 
 
 def test_infeasible_when_nothing_is_admissible():
-    from cisopt.projection.bisection import BisectionProjector
+    from cisopt.projection import BisectionProjector
 
     class NothingIsStable(BisectionProjector):
         name = "nothing"
 
-        def logit(self, vd, i):
+        def margin(self, vd, i):
             return np.full(len(i), -1.0)
 
-        def _stable(self, vd, i):
+        def stable(self, vd, i):
             return np.zeros(len(i), dtype=bool)
 
     res = NothingIsStable().project_currents([(150.0, 5.0, 5.0)])

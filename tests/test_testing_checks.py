@@ -56,9 +56,9 @@ def run_check(check, projector, n=40, seed=3):
     return check(projector, n=n, seed=seed)
 
 
-@pytest.fixture(scope="module")
-def projectors():
-    return {name: make_projector(name) for name in PROJECTORS}
+# Each test builds fresh projectors: nlp and qp keep state (the composed bisection
+# fallback, OSQP's warm start) that no reset() reaches, so a shared instance would make
+# check_batch_equals_single depend on the order the tests run in.
 
 
 # ----------------------------------------------------------------------------- pass
@@ -66,14 +66,14 @@ def projectors():
 
 @pytest.mark.parametrize("check", PROJECTOR_CHECKS, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("name", list(PROJECTORS))
-def test_every_check_passes_on_every_projector(name, check, projectors):
-    run_check(check, projectors[name], n=N_POINTS.get(name, 40))
+def test_every_check_passes_on_every_projector(name, check):
+    run_check(check, make_projector(name), n=N_POINTS.get(name, 40))
 
 
 @pytest.mark.parametrize("name", list(PROJECTORS))
-def test_check_projector_returns_the_figures(name, projectors):
+def test_check_projector_returns_the_figures(name):
     n = N_POINTS.get(name, 30)
-    report = check_projector(projectors[name], n=n, seed=5)
+    report = check_projector(make_projector(name), n=n, seed=5)
     assert set(report) == {"n", "projected", "median_ratio", "max_ratio", "statuses"}
     assert report["n"] == n
     assert sum(report["statuses"].values()) == n

@@ -258,18 +258,24 @@ class Projector(ABC):
         """Whether currents ``i`` (n, 2) at ``vd`` satisfy this projector's guarantee.
 
         The public form of the final check every output passes: the action box
-        for ``none``, A_op for ``limits``, A_op and :meth:`stable` otherwise.
-        Used by the conformance checks of :mod:`cisopt.testing`.
+        for ``none``, A_op for ``limits`` (nothing is admissible at a measured
+        vd outside ``[v_min, v_max]``), A_op and :meth:`stable` otherwise. Used
+        by the conformance checks of :mod:`cisopt.testing`.
         """
         i = np.atleast_2d(np.asarray(i, dtype=float))
         v = np.broadcast_to(np.asarray(vd, dtype=float), (i.shape[0],)).copy()
+        lim = self.limits
         if self.guarantee is Guarantee.BOX:
             a = i * v[:, None]
-            lim = self.limits
             return (np.abs(a[:, 0]) <= lim.p_max * (1 + 1e-12)) & (
                 np.abs(a[:, 1]) <= lim.q_max * (1 + 1e-12))
-        s = None if soc is None else np.broadcast_to(np.asarray(soc, float), v.shape).copy()
-        return self._admissible(i, self.bounds(v, s), np.zeros(i.shape[0], dtype=int))
+        # outside [v_min, v_max] the admissible set is empty (paper eq. 10)
+        ok = (v >= lim.v_min) & (v <= lim.v_max)
+        if ok.any():
+            s = None if soc is None else np.broadcast_to(np.asarray(soc, float), v.shape)[ok]
+            ok[ok] = self._admissible(i[ok], self.bounds(v[ok], s), np.zeros(int(ok.sum()),
+                                                                            dtype=int))
+        return ok
 
     def bounds(self, vd: np.ndarray, soc: np.ndarray | None) -> Bounds:
         """A_op in currents at each measured vd (and SOC)."""
@@ -296,7 +302,7 @@ class Projector(ABC):
         if bad.any():
             r, c = np.argwhere(bad)[0]
             raise InvalidOperatingPointError(
-                f"{('P', 'Q')[c]} must be a finite number (row {r}); got {a[r, c]!r}"
+                f"{('P', 'Q')[c]} must be a finite number (row {r}); got {float(a[r, c])!r}"
             )
         lim = self.limits
         v = _batch_values("vd", vd, n, 0.0, np.inf, " V", strict_lo=True)
@@ -392,6 +398,8 @@ class Projector(ABC):
             raise InvalidOperatingPointError(
                 f"operating points must have shape (n, 3): vd, id, iq; got {np.shape(ops)}"
             )
+        # vd first: a bad vd would otherwise surface as a bad P = vd * id
+        _batch_values("vd", o[:, 0], o.shape[0], 0.0, np.inf, " V", strict_lo=True)
         return self.project(o[:, 1:3] * o[:, 0:1], o[:, 0], soc)
 
     # ----------------------------------------------------- guarantee
