@@ -15,10 +15,7 @@ import time
 
 import numpy as np
 
-from cisopt.model import GridFollowingVSC
-from cisopt.model.gnc import gnc_full
-from cisopt.model.scan import GRID_PRESETS
-from cisopt.model.stability import eigen_stability
+from cisopt.model import GRID_PRESETS, GridFollowingVSC, eigen_stability, gnc_full
 
 
 def best_of(fn, repeat: int) -> float:

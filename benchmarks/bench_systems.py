@@ -20,9 +20,9 @@ import json
 from pathlib import Path
 
 from cisopt.manifest import build_manifest, write_sidecar
-from cisopt.model.systems import SYSTEMS, system_params
-from cisopt.projection.bench import bench_projection, rows_to_dicts
-from cisopt.region.region import RegionFileError, load_default_region
+from cisopt.model import SYSTEMS, system_params
+from cisopt.projection import bench_projection, rows_to_dicts
+from cisopt.region import RegionFileError, load_default_region
 
 
 def main() -> None:

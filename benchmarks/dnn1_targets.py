@@ -14,9 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from cisopt.model.scan import get_grid, run_scan
-from cisopt.model.stability import eigen_stability
-from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
+from cisopt.model import eigen_stability, get_grid, run_scan
+from cisopt.region import DNN1Config, dnn1_gnc_labels, train_dnn1
 
 
 def main() -> None:

@@ -14,10 +14,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 
-from cisopt.model import GridFollowingVSC, VSCParams
-from cisopt.model.gnc import gnc_band, gnc_full
-from cisopt.model.scan import GRID_PRESETS
-from cisopt.model.stability import eigen_stability
+from cisopt.model import (
+    GRID_PRESETS,
+    GridFollowingVSC,
+    VSCParams,
+    eigen_stability,
+    gnc_band,
+    gnc_full,
+)
 
 HW = [(171.5, 18.0, -8.7), (171.5, 13.1, -6.3)]
 

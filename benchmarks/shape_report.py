@@ -14,9 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cisopt.model import slice_shape
+from cisopt.model import SYSTEMS, slice_shape, system_params
 from cisopt.model.plot import plot_shapes
-from cisopt.model.systems import SYSTEMS, system_params
 
 
 def main() -> None:

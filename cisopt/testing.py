@@ -35,10 +35,15 @@ check                                       property
 :func:`check_controller`                    a :class:`~cisopt.baselines.Controller` accepts
                                             ``reset(env)``, acts with finite float arrays of the
                                             action space's shape in [-1, 1], deterministically
+:func:`check_safety_filter`                 a :class:`~cisopt.envs.SafetyFilter` reports what it
+                                            executes (a typed outcome), UNCHANGED is untouched,
+                                            INFEASIBLE is zero power, and the executed point is
+                                            in the projector's set (after the action, with the
+                                            voltage guard)
 ==========================================  ===================================================
 
 :func:`check_controller` runs on an :class:`~cisopt.envs.ESSFrequencyEnv` episode
-unless given another environment.
+unless given another environment; :func:`check_safety_filter` on the filter it is given.
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ __all__ = [
     "check_soc_bounds",
     "check_projector",
     "check_controller",
+    "check_safety_filter",
 ]
 
 #: Combinations of modelling options every model check should run over.
@@ -647,3 +653,96 @@ def check_controller(controller: Any, env: Any = None, *, steps: int = 20,
         if not np.array_equal(a, b):
             raise AssertionError(f"{name}: step {t} with seed {seed} gave {a!r}, then {b!r} "
                                  "after reset; expected the same action (determinism)")
+
+
+# ------------------------------------------------------------- safety filter
+def _filter_name(env: Any) -> str:
+    return f"check_safety_filter failed for filter {getattr(env.projector, 'name', '?')!r}"
+
+
+def _filter_problem(env: Any, info: dict[str, Any], raw_action: np.ndarray) -> str:
+    """What is wrong with one filtered step ('' when nothing is)."""
+    from cisopt.envs import FilterOutcome
+    from cisopt.projection import Guarantee, Status
+
+    out = info.get("projection")
+    if not isinstance(out, FilterOutcome):
+        return f"info['projection'] is {type(out).__name__}; expected a FilterOutcome"
+    port = env.unwrapped
+    m = out.measurement
+    if out.method != env.projector.name:
+        return f"outcome.method {out.method!r} is not the projector's {env.projector.name!r}"
+    if out.raw != port.action_to_power(raw_action):
+        return f"outcome.raw {out.raw} is not the agent's action {raw_action.tolist()} in W/var"
+    # what the environment executed is what the filter reports (after the float32 round trip)
+    executed = port.as_executed(*out.executed)
+    if not np.allclose(info["action_commanded"], executed, rtol=0.0, atol=1e-9):
+        return (f"the environment received {info['action_commanded'].tolist()} but the filter "
+                f"reports {list(executed)} (executed)")
+    if not np.array_equal(info["action_applied"], port.power_to_action(*out.executed)):
+        return "info['action_applied'] is not the normalized executed action"
+    d = float(np.hypot(out.raw[0] - out.executed[0], out.raw[1] - out.executed[1]) / m.vd)
+    if not np.isclose(out.distance, d, rtol=1e-9, atol=1e-12):
+        return f"distance {out.distance} A; expected |executed - raw| / vd = {d} A"
+    if not (0.0 <= out.projector_time <= out.filter_time):
+        return f"times: projector {out.projector_time} s, filter {out.filter_time} s"
+    if not 0.0 <= out.guard_scale <= 1.0:
+        return f"guard_scale {out.guard_scale} outside [0, 1]"
+    if out.status is Status.UNCHANGED and (out.executed != out.raw or out.guard_scale != 1.0):
+        return f"status UNCHANGED but executed {out.executed} != raw {out.raw}"
+    if out.status is Status.INFEASIBLE:
+        if out.executed != (0.0, 0.0):
+            return f"status INFEASIBLE but executed {out.executed}; expected zero power"
+        return ""
+    lim = env.projector.limits
+    if not lim.v_min <= m.vd <= lim.v_max:
+        return f"measured vd {m.vd} V out of range but status {out.status_name}"
+    if env.projector.guarantee is Guarantee.BOX:
+        return ""
+    if not getattr(env, "voltage_guard", False):
+        # without the guard the filter promises the projector's set at the measured vd
+        i = np.array([[executed[0] / m.vd, executed[1] / m.vd]])
+        if not env.projector.admissible(m.vd, i, m.soc)[0]:
+            return f"executed {executed} is not admissible at the measured vd {m.vd} V"
+        return ""
+    # with the guard: the operating point that actually occurs is admissible
+    op = info["op_after"]
+    if not np.all(np.isfinite(op)):
+        return f"the executed action {executed} collapsed the PCC voltage"
+    if not env.projector.admissible(op[0], op[None, 1:3])[0]:
+        return (f"the operating point that occurred, {op.round(4).tolist()}, is not in the "
+                f"{env.projector.guarantee.value} set of the projector")
+    return ""
+
+
+def check_safety_filter(env: Any, *, steps: int = 40, seed: int = 0) -> dict[str, int]:
+    """Conformance check for a :class:`~cisopt.envs.SafetyFilter` (or a subclass).
+
+    Rolls out ``steps`` uniform random actions (seeded) and checks, at every
+    step: ``info["projection"]`` is a :class:`~cisopt.envs.FilterOutcome`
+    of this projector; its ``raw`` is the agent's action in W/var; the
+    environment received exactly the ``executed`` action (after the float32
+    round trip) and ``info["action_applied"]`` is its normalized form; the
+    distance, the times and the guard's scale are consistent; ``UNCHANGED``
+    means untouched and ``INFEASIBLE`` means zero power; and what was
+    executed is admissible — with the voltage guard, the operating point that
+    actually occurs satisfies the projector's guarantee
+    (:meth:`~cisopt.projection.Projector.admissible`); without it, the
+    executed point at the measured vd does. Returns the status counts.
+
+    Raises ``AssertionError`` starting ``check_safety_filter`` with the step.
+    """
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    counts: dict[str, int] = {}
+    for t in range(steps):
+        a = rng.uniform(-1.0, 1.0, env.action_space.shape).astype(np.float32)
+        _, _, terminated, truncated, info = env.step(a)
+        why = _filter_problem(env, info, a)
+        if why:
+            raise AssertionError(f"{_filter_name(env)}: step {t} (seed {seed}): {why}")
+        name = info["projection"].status_name
+        counts[name] = counts.get(name, 0) + 1
+        if terminated or truncated:
+            env.reset()
+    return counts

@@ -216,3 +216,54 @@ def test_infeasible_voltage_is_a_status_not_a_recheck():
     assert Status(res.status[0]) is Status.INFEASIBLE
     assert np.all(res.action == 0.0) and "outside [100, 200] V" in res.reason[0]
     assert math.isclose(res.distance[0], 1000.0 / 95.0)
+
+
+# ---------------------------------------------------- the filter's conformance check
+@pytest.mark.parametrize("name", ["bisection", "qp", "limits", "none"])
+def test_check_safety_filter_passes_on_the_filters(name):
+    from cisopt.testing import check_safety_filter
+
+    counts = check_safety_filter(SafetyFilter(ESSFrequencyEnv(), name), steps=25, seed=2)
+    assert sum(counts.values()) == 25
+
+
+def test_check_safety_filter_passes_without_the_guard():
+    from cisopt.testing import check_safety_filter
+
+    filt = SafetyFilter(ESSFrequencyEnv(), "bisection", voltage_guard=False)
+    check_safety_filter(filt, steps=15, seed=5)
+
+
+class ForwardsRaw(SafetyFilter):
+    """Reports the projection but sends the agent's raw action to the environment."""
+
+    def step(self, action):
+        obs, r, term, trunc, info = super().step(action)
+        return obs, r, term, trunc, {**info, "action_commanded": np.asarray(
+            self.unwrapped.action_to_power(action))}
+
+
+class GuardAsleep(SafetyFilter):
+    """Claims a voltage guard but never scales anything."""
+
+    def _guard(self, m, executed):
+        return 1.0
+
+
+class SaysUnchanged(SafetyFilter):
+    """Rewrites every outcome's status to UNCHANGED."""
+
+    def step(self, action):
+        from dataclasses import replace
+
+        obs, r, term, trunc, info = super().step(action)
+        info["projection"] = replace(info["projection"], status=Status.UNCHANGED)
+        return obs, r, term, trunc, info
+
+
+@pytest.mark.parametrize("broken", [ForwardsRaw, GuardAsleep, SaysUnchanged])
+def test_check_safety_filter_catches_broken_filters(broken):
+    from cisopt.testing import check_safety_filter
+
+    with pytest.raises(AssertionError, match="check_safety_filter failed for filter 'bisection'"):
+        check_safety_filter(broken(ESSFrequencyEnv(), "bisection"), steps=40, seed=2)

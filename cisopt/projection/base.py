@@ -348,8 +348,10 @@ class Projector(ABC):
             for j, k in enumerate(sel):
                 reasons[k] = out[4][j]
         wall = time.perf_counter() - t0
+        # an unchanged action is returned exactly as given (not through i * vd)
+        action = np.where((status == Status.UNCHANGED)[:, None], a, i * v[:, None])
         return ProjectionResult(
-            action=i * v[:, None],
+            action=action,
             op=np.column_stack([v, i]),
             raw_op=np.column_stack([v, i_u]),
             status=np.asarray(status, dtype=np.int8),
