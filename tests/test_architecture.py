@@ -560,3 +560,25 @@ def test_checker_passes_a_clean_tree(tmp_path: Path) -> None:
     assert not rule_no_cycles(s.imports, s.modules) and not rule_plotting_apart(s.imports)
     assert not rule_forbidden(s.imports, 1, PHYSICS_FORBIDDEN, allow_plot=True)
     assert not rule_no_cli(s.imports)
+
+
+def test_running_a_policy_imports_neither_torch_nor_matplotlib() -> None:
+    """The lazy parts of the layer packages stay lazy: a benchmark worker stays light."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import cisopt.benchmark, cisopt.envs, cisopt.baselines, cisopt.projection\n"
+            "from cisopt.agents import load_shipped_policy\n"
+            "from cisopt.region import StabilityRegion\n"
+            "load_shipped_policy('safe-td3-bisection')\n"
+            "print(sorted(m for m in ('torch', 'stable_baselines3', 'matplotlib')"
+            " if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+    # and a lazy name does resolve (to the submodule's object)
+    from cisopt.agents import SafeTD3
+    from cisopt.agents.safe_td3 import SafeTD3 as direct
+
+    assert SafeTD3 is direct

@@ -9,9 +9,6 @@ benchmark worker that only runs a trained policy does not pay for them.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
 from cisopt.agents.policy import (
     Policy,
     agents_dir,
@@ -20,6 +17,7 @@ from cisopt.agents.policy import (
     save_policy,
     shipped_agents,
 )
+from cisopt.lazy import lazy_attributes
 
 #: Names imported on first use, and the submodule that holds each.
 _LAZY = {
@@ -54,14 +52,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    sub = _LAZY.get(name)
-    if sub is None:
-        raise AttributeError(f"module 'cisopt.agents' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"cisopt.agents.{sub}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, __all__, globals())

@@ -8,9 +8,7 @@ torch on first use (PEP 562 module ``__getattr__``).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from cisopt.lazy import lazy_attributes
 from cisopt.region.metrics import (
     average_precision,
     classification_report,
@@ -57,14 +55,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    sub = _LAZY.get(name)
-    if sub is None:
-        raise AttributeError(f"module 'cisopt.region' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"cisopt.region.{sub}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, __all__, globals())
