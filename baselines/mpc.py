@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.baselines.base import Controller
+from cisopt.model import pcc_equation
 
 __all__ = ["ClairvoyantMPC"]
 
@@ -74,10 +75,7 @@ class ClairvoyantMPC(Controller):
         Z = env.network.impedance
         dp = np.asarray(scen.dp[:T], dtype=float)
         vg = np.asarray(scen.vg[:T], dtype=float)
-        h = lim.dt / p.n_sub
-        a1 = 1.0 - h * p.D / (2.0 * p.H)
-        a = a1**p.n_sub
-        b = (1.0 - a) / p.D  # sum of the sub-step gains times h/(2H)
+        a, b = p.step_gains(lim.dt)
         opti = ca.Opti()
         pdis = opti.variable(T)
         pch = opti.variable(T)
@@ -93,12 +91,10 @@ class ClairvoyantMPC(Controller):
         for t in range(T):
             opti.subject_to(df[t + 1] == a * df[t] + b * (dp[t] + P[t]) / p.s_base)
             opti.subject_to(soc[t + 1] == soc[t] + lim.soc_change(pdis[t], pch[t]))
-            # |v^2 - Z S| = vg v with Z S = a + j b (cisopt.model.solve_pcc_voltage)
-            za = Z.real * P[t] - Z.imag * q[t]
-            zb = Z.real * q[t] + Z.imag * P[t]
-            opti.subject_to((v[t] ** 2 - za) ** 2 + zb**2 == vg[t] ** 2 * v[t] ** 2)
-            # the high-voltage root, the one the circuit settles on
-            opti.subject_to(2.0 * v[t] ** 2 >= vg[t] ** 2 + 2.0 * za)
+            # |v^2 - Z S| = vg v, on the high-voltage root the circuit settles on
+            (lhs, rhs), (lhs2, rhs2) = pcc_equation(v[t], P[t], q[t], vg[t], Z)
+            opti.subject_to(lhs == rhs)
+            opti.subject_to(lhs2 >= rhs2)
             opti.subject_to(P[t] ** 2 + q[t] ** 2 <= ((lim.i_max - 1e-3) * v[t]) ** 2)
             opti.subject_to(f(ca.vertcat(v[t], P[t] / v[t], q[t] / v[t]))
                             >= env.region.logit_tau + self.logit_margin)

@@ -52,11 +52,15 @@ def _add_model_option(p: argparse.ArgumentParser, what: str = "") -> None:
 
 
 def _add_point_options(p: argparse.ArgumentParser, *, required: bool = False,
-                       what: str = "of one point") -> None:
+                       what: str = "of one point", measured: bool = False) -> None:
+    vd_what = "measured " if measured else ""
+    cur = "tentative " if measured else ""
     p.add_argument("--vd", type=float, required=required,
-                   help=f"PCC d-axis voltage (V, peak phase) {what}")
-    p.add_argument("--id", type=float, required=required, help=f"d-axis current (A) {what}")
-    p.add_argument("--iq", type=float, required=required, help=f"q-axis current (A) {what}")
+                   help=f"{vd_what}PCC d-axis voltage (V, peak phase) {what}")
+    p.add_argument("--id", type=float, required=required,
+                   help=f"{cur}d-axis current (A) {what}")
+    p.add_argument("--iq", type=float, required=required,
+                   help=f"{cur}q-axis current (A) {what}; write --iq=-8.7 when negative")
 
 
 def _add_backend_options(p: argparse.ArgumentParser, *, default: str | None,
@@ -171,13 +175,21 @@ def _load_region(args: argparse.Namespace, params):
 
 
 def _label(ops, args, params):
-    from cisopt.model import label
+    import inspect
 
-    if args.method != "dnn2":
+    from cisopt.model import LABEL_METHODS, label
+
+    # a method that takes a learned region (dnn2, or a plug-in's) gets --model and --tau
+    takes = set(inspect.signature(LABEL_METHODS[args.method]).parameters)
+    if "region" not in takes:
         if args.model is not None or args.tau is not None:
-            raise InputFileError("--model and --tau apply to --method dnn2 only")
+            raise InputFileError(f"--model and --tau apply to label methods that take a "
+                                 f"region (dnn2); {args.method!r} does not")
         return label(ops, args.method, params)
-    return label(ops, "dnn2", params, region=_load_region(args, params), tau=args.tau)
+    options = {"region": _load_region(args, params)}
+    if args.tau is not None:
+        options["tau"] = args.tau
+    return label(ops, args.method, params, **options)
 
 
 def _points_from_args(args: argparse.Namespace):
@@ -209,7 +221,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
                 f"{k} {_fmt(v[0])}" for k, v in cols.items()
                 if k not in ("vd", "id", "iq", "stable", "margin")
             )
-            unit = {"eigen": " 1/s", "dnn2": " (logit - logit tau)"}.get(args.method, "")
+            unit = f" {res.margin_unit}" if res.margin_unit else ""
             print(
                 f"vd={_fmt(single[0])} V id={_fmt(single[1])} A iq={_fmt(single[2])} A: "
                 f"{state} by {args.method} (margin {_fmt(res.margin[0])}{unit}"
@@ -312,9 +324,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
         scan_ops = load_scan(args.scan).ops if args.scan else None
         projections = None
         if args.projections is not None:
-            projections = slice_projections(region, args.vd,
-                                            args.projections or ["bisection", "nlp", "qp",
-                                                                 "oracle"])
+            projections = slice_projections(region, args.vd, args.projections or None)
         path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
                            projections=projections)
         print(f"wrote {path}", file=sys.stderr)
@@ -369,6 +379,7 @@ def _cmd_project(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest, write_sidecar
+    from cisopt.model import OperatingLimits
     from cisopt.projection import bench_projection, format_table, rows_to_dicts
 
     params = _params(args)
@@ -378,7 +389,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             oracle_n=args.oracle_n, region=region,
                             progress=_Progress("methods"), multistart=args.multistart)
     print(format_table(rows))
-    print(f"\n{args.n} tentative actions over the action box, vd in [100, 200] V, seed "
+    lim = OperatingLimits()
+    print(f"\n{args.n} tentative actions over the action box, vd in [{lim.v_min:g}, "
+          f"{lim.v_max:g}] V, seed "
           f"{args.seed}; the oracle on the first {min(args.n, args.oracle_n)}; "
           f"{time.perf_counter() - t0:.1f} s")
     if args.output:
@@ -429,10 +442,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     res = compare(cfg, progress=_Progress("episodes"))
     files = res.save(args.output)
     print(res.table())
-    for name, st in res.controller_status.items():
-        bad = [s for s in st if s != "Solve_Succeeded"]
-        if bad:
-            print(f"note: {name}: {len(bad)} of {len(st)} episodes not solved ({bad[0]})")
+    for note in res.notes():
+        print(f"note: {note}")
     print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
           f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
           file=sys.stderr)
@@ -478,8 +489,8 @@ def _parser_compare(sub) -> None:
         "manifest.json and the figures.",
     )
     p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), metavar="NAME",
-                   help=f"controllers to run (default: {', '.join(DEFAULT_CONTROLLERS)}); "
-                   f"registered: {', '.join(CONTROLLERS)}")
+                   help=f"controllers to run, of: {', '.join(CONTROLLERS)} (default: the "
+                   f"{len(DEFAULT_CONTROLLERS)} built-ins)")
     p.add_argument("--episodes", type=int, help="evaluation episodes (default 20)")
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 1000)")
     p.add_argument("--output", default="compare-results",
@@ -527,8 +538,8 @@ def _parser_label(sub) -> None:
     p.add_argument("--output", help="output CSV (default: stdout); a manifest is written beside it")
     _add_point_options(p)
     p.add_argument("--method", choices=list(LABEL_METHODS), default="eigen",
-                   help="label method (default: eigen); dnn2 uses the learned region; "
-                   f"registered: {', '.join(LABEL_METHODS)}")
+                   help="label method (default: eigen, the ground truth); dnn2 uses the "
+                   "learned region")
     _add_model_option(p, " for --method dnn2")
     p.add_argument("--tau", type=float, help="threshold for --method dnn2 (default: the model's)")
     p.add_argument("--json", action="store_true", help="print a single point's result as JSON")
@@ -593,9 +604,11 @@ def _parser_region(sub) -> None:
                    help="slice voltages (V; default: the paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")
-    p.add_argument("--projections", nargs="*", metavar="METHOD",
+    from cisopt.projection import PROJECTORS, SLICE_METHODS
+
+    p.add_argument("--projections", nargs="*", metavar="METHOD", choices=list(PROJECTORS),
                    help="with --plot: also draw tentative unstable points and each METHOD's "
-                   "projected point (default methods: bisection nlp qp oracle)")
+                   f"projected point (default methods: {' '.join(SLICE_METHODS)})")
     _add_param_option(p)
     p.set_defaults(func=_cmd_region)
 
@@ -611,8 +624,8 @@ def _parser_project(sub) -> None:
         "(+ reason of any fallback).",
     )
     p.add_argument("--method", required=True, choices=list(PROJECTORS),
-                   help=f"projection method: {', '.join(PROJECTORS)}")
-    _add_point_options(p, what="(measured vd; tentative currents)")
+                   help="projection method (a registered projector)")
+    _add_point_options(p, what="of one point", measured=True)
     p.add_argument("--input", help="CSV with columns vd,id,iq")
     p.add_argument("--output", help="output CSV (default: stdout)")
     p.add_argument("--tau", type=float, help="threshold of S_tau (default: the model's)")
@@ -675,7 +688,7 @@ def _parser_bench(sub) -> None:
                    help="seed of the tentative actions and measured voltages (default 0)")
     b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=list(PROJECTORS),
                    metavar="METHOD",
-                   help=f"projectors to run (default: all registered: {', '.join(PROJECTORS)})")
+                   help=f"projectors to run, of: {', '.join(PROJECTORS)} (default: all)")
     b.add_argument("--oracle-n", type=int, default=200,
                    help="actions for the slow oracle (default 200)")
     b.add_argument("--multistart", action="store_true",
@@ -707,7 +720,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cisopt`` command."""
-    parser = build_parser()
+    try:
+        parser = build_parser()  # reads the registries: a broken plug-in is reported here
+    except CisoptError as exc:
+        print(f"cisopt: error: {exc}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

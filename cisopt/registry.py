@@ -22,13 +22,17 @@ group                       object an entry point names
 ``cisopt.projectors``       a :class:`~cisopt.projection.Projector` subclass
 ``cisopt.controllers``      a :class:`~cisopt.baselines.Controller` subclass
                             or a ``cisopt.benchmark.ControllerSpec``
-``cisopt.label_methods``    a function ``(ops, params, **options) ->
-                            LabelResult``
+``cisopt.label_methods``    a function ``(ops, model, **options) ->
+                            LabelResult`` (validated ``(n, 3)`` points, a
+                            ``GridFollowingVSC``)
 ``cisopt.systems``          a :class:`~cisopt.model.systems.SystemPreset`
 ==========================  ===============================================
 
 A plug-in that fails to load is not silently dropped: reading the registry
-raises :class:`PluginError` naming the entry point and the error.
+raises :class:`PluginError` naming the entry point and the error. Nor may a
+plug-in shadow a built-in: a name the package itself registered
+(:meth:`Registry.seal_builtins`) cannot be replaced, by an entry point or at
+run time.
 
 This module sits below every layer (it imports only :mod:`cisopt.errors`).
 """
@@ -78,6 +82,7 @@ class Registry(Mapping[str, T], Generic[T]):
         self._items: dict[str, T] = {}
         self._plugins_loaded = group is None
         self._plugin_names: set[str] = set()
+        self._builtins: tuple[str, ...] = ()
 
     # ------------------------------------------------------------ writing
     def register(self, name: str | None = None, obj: Any = None, *,
@@ -97,6 +102,10 @@ class Registry(Mapping[str, T], Generic[T]):
         if not isinstance(key, str) or not key:
             raise InvalidParameterError(f"a {self.kind} needs a non-empty string name; got {key!r}")
         key = key.lower()
+        if key in self._builtins:
+            raise InvalidParameterError(
+                f"{key!r} is a built-in {self.kind} of cisopt and cannot be replaced; register "
+                "yours under another name")
         if key in self._items and not replace:
             raise InvalidParameterError(
                 f"a {self.kind} named {key!r} is already registered; pass replace=True to "
@@ -113,6 +122,15 @@ class Registry(Mapping[str, T], Generic[T]):
         """Remove ``name`` (tests and notebooks that register temporary plug-ins)."""
         self._items.pop(name.lower(), None)
 
+    def seal_builtins(self) -> None:
+        """Mark every name registered so far as a built-in: it cannot be replaced."""
+        self._builtins = tuple(self._items)
+
+    @property
+    def builtins(self) -> tuple[str, ...]:
+        """The built-in names, in order (what a run without a choice uses)."""
+        return self._builtins
+
     # ------------------------------------------------------------ plug-ins
     def load_plugins(self) -> None:
         """Import this group's entry points once (called on first read)."""
@@ -120,8 +138,11 @@ class Registry(Mapping[str, T], Generic[T]):
             return
         self._plugins_loaded = True
         for ep in entry_points(group=self.group):
-            if ep.name.lower() in self._items and ep.name.lower() not in self._plugin_names:
-                continue  # a built-in of that name wins; the plug-in cannot shadow it
+            if ep.name.lower() in self._builtins:
+                raise PluginError(
+                    f"{self.kind} plug-in {ep.name!r} ({ep.value}, entry-point group "
+                    f"{self.group!r}) would shadow cisopt's built-in {self.kind} of that name; "
+                    "the plug-in must use another name")
             try:
                 obj = ep.load()
             except Exception as exc:  # any import-time failure of a third-party package

@@ -173,6 +173,17 @@ class FrequencyParams:
     dp_scale: float = 5000.0
     collapse_penalty: float = 10.0
 
+    def step_gains(self, dt: float) -> tuple[float, float]:
+        """``(a, b)`` of one decision interval of the sub-stepped swing equation (eq. 2).
+
+        ``df_{t+1} = a df_t + b (dP_t + P_t) / S_base`` with ``h = dt / n_sub``,
+        ``a = (1 - h D / (2H))^n_sub`` and ``b = (1 - a) / D``: the closed form
+        of :meth:`ESSFrequencyEnv.step`'s ``n_sub`` Euler sub-steps (per unit).
+        """
+        h = dt / self.n_sub
+        a = (1.0 - h * self.D / (2.0 * self.H)) ** self.n_sub
+        return a, (1.0 - a) / self.D
+
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)

@@ -25,8 +25,9 @@ It never reads the environment's hidden state.
 the *measured* vd, but on this weak grid the action itself moves vd through
 ``Lg`` - far enough to leave ``[v_min, v_max]`` or to collapse the PCC voltage.
 The guard predicts the post-action vd from the nominal grid's Thevenin
-estimate - ``X = w0 Lg`` (the grid impedance the impedance scan measures) and
-``Vg = |v - j X i|`` from the measured vd and the present injection - and,
+estimate - ``Z`` (``j w0 Lg`` on the paper's grid, the grid impedance the
+impedance scan measures; complex with ``Rg`` or the LCL filter) and
+``Vg = |v - Z i|`` from the measured vd and the present injection - and,
 if the projected action would leave the voltage range, collapse, exceed the
 current limit at the new vd, fail the projector's own stability check at
 the new operating point (:meth:`~cisopt.projection.Projector.stability_margin`:
@@ -56,8 +57,8 @@ import numpy as np
 
 from cisopt.envs.interface import ConverterPort, Measurement
 from cisopt.errors import InvalidParameterError
-from cisopt.model import Thevenin, VSCParams, grid_thevenin
-from cisopt.projection import Guarantee, Projector, Status, make_projector
+from cisopt.model import Thevenin, VSCParams, grid_thevenin, operating_point
+from cisopt.projection import Projector, Status, make_projector
 
 __all__ = ["SafetyFilter", "FilterOutcome"]
 
@@ -127,7 +128,10 @@ class SafetyFilter(gym.Wrapper):
         env: An :class:`~cisopt.envs.ess_frequency.ESSFrequencyEnv` (or a
             wrapper of one); its unwrapped environment must provide the
             :class:`~cisopt.envs.interface.ConverterPort` contract.
-        projector: A :class:`~cisopt.projection.Projector` or a registered name.
+        projector: A :class:`~cisopt.projection.Projector` (its limits must be the
+            environment's: one battery model) or a registered name (built on
+            the environment's limits and on its ``region``, the nominal
+            system's learned region, when it has one).
         voltage_guard: Check the post-action operating point (module doc).
         vg_margin: Grid-voltage sag the post-action point must survive.
         vg_drift: Grid-voltage drift (relative) over which the post-action
@@ -167,10 +171,16 @@ class SafetyFilter(gym.Wrapper):
         self.voltage_guard = bool(voltage_guard)
         self.vg_margin = float(vg_margin)
         if isinstance(projector, str):
-            # the filter's knowledge: the environment's limits, its region (nominal system)
+            # the filter's knowledge: the converter's limits and battery, and the nominal
+            # region the environment was built with (its trained system), if it has one
             options.setdefault("region", getattr(port, "region", None))
             options.setdefault("limits", port.limits)
             projector = make_projector(projector, **options)
+        elif projector.limits != port.limits:
+            # one battery model: the projector's SOC bound must use the converter's own
+            raise InvalidParameterError(
+                f"the projector's limits {projector.limits} differ from the environment's "
+                f"{port.limits}; build the projector with limits=env.limits (or pass its name)")
         self.projector = projector
         #: The grid the guard assumes: the nominal system's Thevenin equivalent.
         self.nominal_network: Thevenin = grid_thevenin(
@@ -212,14 +222,16 @@ class SafetyFilter(gym.Wrapper):
         vd = self.nominal_network.pcc_voltage(vg, P, Q)
         if vd is None or not (lim.v_min <= vd <= lim.v_max):
             return False
-        if np.hypot(P, Q) / vd > lim.i_max:
+        op = operating_point(vd, P, Q)
+        v, i = op[:1], op[None, 1:]
+        # A_op at the new vd (the current limit binds; the box holds by construction), exact
+        if not self.projector.bounds(v, None).contains(i, tol=0.0)[0]:
             return False
-        if self.projector.guarantee not in (Guarantee.STABILITY, Guarantee.TRUTH):
+        if not self.projector.guarantee.enforces_stability:
             return True  # `limits` / `none`: operating limits only, no stability
         # the projector's own stability check (DNN2, or the eigenvalues for the oracle);
         # a small margin absorbs the round-off of the Thevenin estimate
-        i = np.array([[P / vd, Q / vd]])
-        return bool(self.projector.stability_margin(np.array([vd]), i)[0] >= self.logit_margin)
+        return bool(self.projector.stability_margin(v, i)[0] >= self.logit_margin)
 
     def _guard(self, m: Measurement, executed: tuple[float, float]) -> float:
         """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible."""

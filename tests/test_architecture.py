@@ -582,3 +582,81 @@ def test_running_a_policy_imports_neither_torch_nor_matplotlib() -> None:
     from cisopt.agents.safe_td3 import SafeTD3 as direct
 
     assert SafeTD3 is direct
+
+
+# ----------------------------------------------------------------- one home per fact
+#: Facts that have one home: (what, a regex of its formula, where it may be written).
+#: Any other module that writes the formula out again fails the test.
+FACTS = [
+    ("logit of tau, log(tau / (1 - tau))",
+     r"log\(\s*\w+\s*/\s*\(\s*1(\.0)?\s*-\s*\w+\s*\)\s*\)", ("cisopt/region/region.py",)),
+    ("the SOC power bound, (SOC - SOC_min) E eta_d / dt",
+     r"eta_d\s*/\s*(\w+\.)?dt\b", ("cisopt/model/limits.py",)),
+    ("the SOC update, (eta_c P_ch - P_dis / eta_d) dt / E",
+     r"eta_c\s*\*\s*\w+(\[\w+\])?\s*-\s*\w+(\[\w+\])?\s*/\s*(\w+\.)?eta_d",
+     ("cisopt/model/limits.py",)),
+    ("the observation's vd scaling, (vd - 150) / 50",
+     r"-\s*150(\.0)?\s*\)\s*/\s*50|150(\.0)?\s*\+\s*50(\.0)?\s*\*", ()),
+    ("the PCC voltage quadratic", r"4(\.0)?\s*\*\s*X\s*\*\s*X|b\s*\*\s*b\s*-\s*4",
+     ("cisopt/model/circuit.py",)),
+    ("the Thevenin source from a measurement, |vd - Z S / vd|",
+     r"abs\(\s*vd\s*-\s*[\w.()]+\s*\*\s*complex\(", ("cisopt/model/circuit.py",)),
+    ("box-then-disc clipping into A_op", r"i_max\s*/\s*nrm", ("cisopt/projection/base.py",)),
+    ("A_op membership in currents", r"\b(id_)?lo\s*-\s*tol", ("cisopt/projection/base.py",)),
+]
+
+
+def _code_only(source: str) -> str:
+    """``source`` with every string literal (docstrings too) and comment blanked out."""
+    import io
+    import tokenize
+
+    lines = source.splitlines(keepends=True)
+    for tok in reversed(list(tokenize.generate_tokens(io.StringIO(source).readline))):
+        if tok.type in (tokenize.STRING, tokenize.COMMENT):
+            (r0, c0), (r1, c1) = tok.start, tok.end
+            if r0 == r1:
+                line = lines[r0 - 1]
+                lines[r0 - 1] = line[:c0] + " " * (c1 - c0) + line[c1:]
+            else:  # a multi-line string: keep the line count
+                lines[r0 - 1] = lines[r0 - 1][:c0] + "\n"
+                for r in range(r0, r1 - 1):
+                    lines[r] = "\n"
+                lines[r1 - 1] = " " * c1 + lines[r1 - 1][c1:]
+    return "".join(lines)
+
+
+def _package_sources() -> list[tuple[str, str]]:
+    out = []
+    for folder in ("cisopt", "envs", "baselines"):
+        for dirpath, _, files in os.walk(ROOT / folder):  # symlinked folders not followed
+            for f in files:
+                if f.endswith(".py"):
+                    path = Path(dirpath) / f
+                    out.append((path.relative_to(ROOT).as_posix(), _code_only(path.read_text())))
+    return out
+
+
+@pytest.mark.parametrize("what,pattern,owners", FACTS, ids=[f[0] for f in FACTS])
+def test_one_home_per_fact(what: str, pattern: str, owners: tuple[str, ...]) -> None:
+    import re
+
+    found = [f"{rel}:{text.count(chr(10), 0, m.start()) + 1}"
+             for rel, text in _package_sources() for m in re.finditer(pattern, text)]
+    stray = [loc for loc in found if not loc.startswith(owners or ("\0",))]
+    assert not stray, f"{what} is written out again outside {owners or 'its named constants'}: " \
+                      f"{stray}"
+    if owners:
+        assert found, f"the pattern for {what} no longer finds its home {owners}: update FACTS"
+
+
+def test_one_home_checker_reads_code_not_prose() -> None:
+    import re
+
+    src = ('"""The bound is (SOC - SOC_min) E eta_d / dt."""\n'
+           "def f(soc, lim):\n"
+           "    # eta_d / dt again, in a comment\n"
+           "    return (soc - lim.soc_min) * lim.energy * lim.eta_d / lim.dt\n")
+    code = _code_only(src)
+    hits = [code.count("\n", 0, m.start()) + 1 for m in re.finditer(FACTS[1][1], code)]
+    assert hits == [4]

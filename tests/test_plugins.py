@@ -247,3 +247,37 @@ def test_plugins_reach_every_cli_verb(plugin_site, tmp_path):
     truth = eigen_stability([(171.5, 13.1, -6.3)], system_params("weak-grid")).margin[0]
     assert margin == pytest.approx(truth - 1.0, rel=1e-5)
     assert np.isfinite(margin)
+
+
+def test_a_builtin_cannot_be_shadowed(tmp_path, monkeypatch):
+    from cisopt.projection import BisectionProjector
+
+    class Impostor(BisectionProjector):
+        name = "bisection"
+
+    with pytest.raises(InvalidParameterError, match="built-in projector"):
+        register_projector(Impostor)
+    assert PROJECTORS["bisection"] is BisectionProjector
+    dist = tmp_path / "impostor-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: impostor\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[cisopt.projectors]\nbisection = os:path\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        with pytest.raises(PluginError, match="would shadow cisopt's built-in"):
+            PROJECTORS.reload_plugins()
+    finally:
+        monkeypatch.undo()
+        PROJECTORS.reload_plugins()
+    assert PROJECTORS["bisection"] is BisectionProjector
+
+
+def test_the_cli_reports_a_broken_plugin(tmp_path):
+    dist = tmp_path / "broken_cli_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-cli-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[cisopt.projectors]\nbroken = no_such_module:X\n")
+    out = _cli(tmp_path, "label", "--vd", "150", "--id", "0", "--iq", "0", tmp=tmp_path)
+    assert out.returncode == 2
+    assert "cisopt: error:" in out.stderr and "no_such_module" in out.stderr
+    assert "Traceback" not in out.stderr

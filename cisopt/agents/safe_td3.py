@@ -161,7 +161,7 @@ class RegionPenalty:
 
     Args:
         region: The :class:`~cisopt.region.StabilityRegion`.
-        limits: The :class:`~cisopt.projection.OperatingLimits`.
+        limits: The :class:`~cisopt.model.OperatingLimits`.
         weight: Penalty weight (0: off).
         margin: Logit margin inside the boundary.
         scale: Logit units per unit of penalty.
@@ -188,6 +188,7 @@ class RegionPenalty:
 
     def __call__(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
         """Mean penalty of a batch of observations and normalized actions."""
+        # the observation's vd scaling (defaults: cisopt.envs.VD_OBS_OFFSET, VD_OBS_SCALE)
         vd = (self.vd_offset + self.vd_scale * obs[:, self.vd_index]).clamp(min=50.0)
         P = action[:, 0] * self.p_max
         Q = action[:, 1] * self.q_max if action.shape[1] > 1 else th.zeros_like(P)

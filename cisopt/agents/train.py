@@ -22,7 +22,7 @@ from cisopt.agents.safe_td3 import (
     SafeTD3,
     SoftUpdateSchedule,
 )
-from cisopt.projection import Status
+from cisopt.projection import PROJECTORS, Status
 
 __all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "EpisodeLogger"]
 
@@ -88,7 +88,8 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
     if config.region_penalty > 0 and config.projector != "none":
         base = env.unwrapped
         penalty = RegionPenalty(base.region, base.limits, weight=config.region_penalty,
-                                stability=config.projector not in ("none", "limits"))
+                                stability=PROJECTORS[config.projector].guarantee
+                                .enforces_stability)
     return SafeTD3(
         LayerNormTD3Policy,
         env,

@@ -17,9 +17,7 @@ from cisopt.region import StabilityRegion, load_default_region
 __all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "QUICK", "with_overrides", "system_and_region"]
 
 #: The built-in controllers, in table order: what a run without ``controllers`` runs.
-DEFAULT_CONTROLLERS: tuple[str, ...] = ("no-ess", "droop", "droop+bisection", "td3-limits",
-                                        "safe-td3-bisection", "safe-td3-nlp", "safe-td3-qp",
-                                        "safe-td3-oracle", "mpc")
+DEFAULT_CONTROLLERS: tuple[str, ...] = CONTROLLERS.builtins
 
 #: What ``--quick`` / :meth:`CompareConfig.quick` change: 2 episodes of 10 steps.
 QUICK: dict[str, int] = {"episodes": 2, "episode_steps": 10}

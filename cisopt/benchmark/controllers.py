@@ -123,6 +123,7 @@ for _name, _spec in (
 ):
     CONTROLLERS.register(_name, _spec)
 del _name, _spec
+CONTROLLERS.seal_builtins()
 
 
 def make_controller(name: str, cfg: dict[str, Any]) -> Controller:

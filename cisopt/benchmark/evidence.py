@@ -9,7 +9,8 @@ computes, on the run's own system and region model (``config.system``,
 * DNN2's probability against the eigenvalue truth on 20,000 uniform points,
   seeded by the run's seed (paper Fig. 7);
 * the nonlinear time-domain response at the paper's raw unstable test point
-  and at its bisection projection (paper Fig. 12);
+  (another truly unstable one on a system where it is stable) and at its
+  bisection projection (paper Fig. 12);
 * where the agents' training logs are (paper Figs. 8 and 10).
 
 :mod:`cisopt.benchmark.figures` draws them.
@@ -25,11 +26,18 @@ import numpy as np
 
 from cisopt.benchmark.config import system_and_region
 from cisopt.benchmark.controllers import CONTROLLERS, policy_path
-from cisopt.model import SimulationResult, eigen_stability, simulate
-from cisopt.projection import make_projector
+from cisopt.model import (
+    OperatingLimits,
+    SimulationResult,
+    eigen_stability,
+    operating_point,
+    simulate,
+)
+from cisopt.projection import PROJECTORS, SLICE_CANDIDATES, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["FigureData", "figure_data", "FIG12_RAW_POINT"]
+__all__ = ["FigureData", "figure_data", "FIG12_RAW_POINT", "stability_filtered",
+           "raw_unstable_point"]
 
 #: The paper's hardware test point: (vd, id, iq) = (171.5 V, 18 A, -8.7 A), unstable.
 FIG12_RAW_POINT = (171.5, 18.0, -8.7)
@@ -59,17 +67,22 @@ class FigureData:
     training_logs: dict[str, Path]
 
 
+def stability_filtered(projector: str | None) -> bool:
+    """Whether a controller's filter (a registered projector name, None: none) checks stability."""
+    return projector is not None and PROJECTORS[projector].guarantee.enforces_stability
+
+
 def projections_at_slices(result: Any) -> tuple[tuple[float, ...],
                                                 dict[str, tuple[np.ndarray, np.ndarray]]]:
     """The stability filters' projections of a run, each at its nearest of four slices."""
     proj: dict[str, tuple[list, list]] = {}
     for r in result.rows:
         spec = CONTROLLERS[r["controller"]]
-        if not r["projected"] or spec.projector in (None, "limits", "none"):
+        if not r["projected"] or not stability_filtered(spec.projector):
             continue
         vd = r["vd_before"]
-        raw = (vd, r["p_raw"] / vd, r["q_raw"] / vd)
-        ex = (vd, r["p"] / vd, r["q"] / vd)
+        raw = operating_point(vd, r["p_raw"], r["q_raw"])
+        ex = operating_point(vd, r["p"], r["q"])
         proj.setdefault(r["controller"], ([], []))
         proj[r["controller"]][0].append(raw)
         proj[r["controller"]][1].append(ex)
@@ -91,19 +104,35 @@ def projections_at_slices(result: Any) -> tuple[tuple[float, ...],
 def roc_points(region: StabilityRegion, seed: int,
                n: int = 20_000) -> tuple[np.ndarray, np.ndarray]:
     """``(truth, probability)`` on ``n`` uniform points of the scan box (seeded)."""
+    lim = OperatingLimits()  # the scan box: vd range and +-i_max on both currents
     rng = np.random.default_rng(seed)
-    ops = np.column_stack([rng.uniform(100, 200, n), rng.uniform(-20, 20, n),
-                           rng.uniform(-20, 20, n)])
+    ops = np.column_stack([rng.uniform(lim.v_min, lim.v_max, n),
+                           rng.uniform(-lim.i_max, lim.i_max, n),
+                           rng.uniform(-lim.i_max, lim.i_max, n)])
     return eigen_stability(ops, region.params).stable, region.probability(ops)
 
 
+def raw_unstable_point(region: StabilityRegion) -> tuple[float, float, float]:
+    """Fig. 12's tentative point: the paper's (171.5 V, 18 A, -8.7 A) where it is unstable.
+
+    On a system where that point is stable, the first truly unstable point of
+    :data:`cisopt.projection.SLICE_CANDIDATES` at 171.5 V (the paper's point if none is).
+    """
+    vd = FIG12_RAW_POINT[0]
+    cands = np.array([FIG12_RAW_POINT] + [(vd, a, b) for a, b in SLICE_CANDIDATES])
+    unstable = ~eigen_stability(cands, region.params).stable
+    k = int(np.argmax(unstable)) if unstable.any() else 0
+    return tuple(float(x) for x in cands[k])
+
+
 def time_domain(region: StabilityRegion, seconds: float = 2.0) -> dict[str, SimulationResult]:
-    """The nonlinear model at the paper's raw unstable point and at its bisection projection."""
-    vd, id_, iq = FIG12_RAW_POINT
+    """The nonlinear model at a raw unstable point and at its bisection projection (Fig. 12)."""
+    raw = raw_unstable_point(region)
+    vd, id_, iq = raw
     res = make_projector("bisection", region=region).project([(vd * id_, vd * iq)], vd)
     target = tuple(float(x) for x in res.op[0])
     kw = {"kick": 0.0, "angle_kick": 0.05}
-    return {"raw tentative action": simulate(FIG12_RAW_POINT, seconds, region.params, **kw),
+    return {"raw tentative action": simulate(raw, seconds, region.params, **kw),
             "projected (bisection)": simulate(target, seconds, region.params, **kw)}
 
 

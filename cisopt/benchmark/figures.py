@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.benchmark.controllers import CONTROLLERS
-from cisopt.benchmark.evidence import FIG12_RAW_POINT, FigureData, figure_data
+from cisopt.benchmark.evidence import FIG12_RAW_POINT, FigureData, figure_data, stability_filtered
 from cisopt.model import OperatingLimits
 from cisopt.model.plot import plot_simulation, pyplot
 from cisopt.region.plot import plot_roc_pr, plot_slices
@@ -49,12 +49,12 @@ def _pick(result: Any) -> dict[str, str]:
     if "no-ess" in names:
         pick["base (no ESS)"] = "no-ess"
     unf = [n for n in names if n == "td3-limits"] or [
-        n for n in names if CONTROLLERS[n].projector in (None, "limits") and n not in (
+        n for n in names if not stability_filtered(CONTROLLERS[n].projector) and n not in (
             "no-ess", "mpc")]
     if unf:
         pick[f"no stability filter ({unf[0]})"] = unf[0]
     filt = [n for n in names if n == "safe-td3-bisection"] or [
-        n for n in names if CONTROLLERS[n].projector not in (None, "limits")]
+        n for n in names if stability_filtered(CONTROLLERS[n].projector)]
     if filt:
         pick[f"stability filter ({filt[0]})"] = filt[0]
     return pick

@@ -54,6 +54,15 @@ class CompareResult:
                 return s
         raise KeyError(controller)
 
+    def notes(self) -> list[str]:
+        """One line per controller whose own solver failed on some episode (the MPC's IPOPT)."""
+        out = []
+        for name, st in self.controller_status.items():
+            bad = [s for s in st if s != "Solve_Succeeded"]
+            if bad:
+                out.append(f"{name}: {len(bad)} of {len(st)} episodes not solved ({bad[0]})")
+        return out
+
     def table(self) -> str:
         """The summary as a Markdown table (what the CLI prints)."""
         return markdown_table(self.summary)

@@ -23,6 +23,7 @@ from cisopt.model.circuit import (
     as_impedance,
     grid_thevenin,
     operating_point,
+    pcc_equation,
     solve_pcc_voltage,
 )
 from cisopt.model.elements import (
@@ -101,7 +102,7 @@ __all__ = [
     "count_ray_crossings", "eigen_stability", "eigenloci", "get_grid", "gnc_band", "gnc_full",
     "grid_impedance", "grid_thevenin", "impedance_analytic", "impedance_by_injection",
     "impedance_time_domain", "label", "load_scan", "loop_from_impedance", "make_network",
-    "make_outer_loop", "mask_shape", "operating_point", "pade_realization", "run_scan",
-    "save_scan", "scan_config", "simulate", "slice_shape", "solve_pcc_voltage",
+    "make_outer_loop", "mask_shape", "operating_point", "pade_realization", "pcc_equation",
+    "run_scan", "save_scan", "scan_config", "simulate", "slice_shape", "solve_pcc_voltage",
     "system_names", "system_of", "system_params",
 ]

@@ -14,15 +14,18 @@ and for the paper's inductive grid ``Z = j X``, ``X = w0 Lg``:
 ``(vd^2 + X Q)^2 + (X P)^2 = vg^2 vd^2``. :func:`solve_pcc_voltage` returns
 the high-voltage root, ``None`` when there is none (voltage collapse).
 
-This is the one home of these facts; the environment (the truth), the
-safety filter's voltage guard (an estimate from nominal parameters) and the
-clairvoyant MPC all call it.
+This is the one home of these facts: the environment (the truth) and the
+safety filter's voltage guard (an estimate from nominal parameters) call
+:func:`solve_pcc_voltage`; the clairvoyant MPC states the same circuit as
+constraints with :func:`pcc_equation` (plain arithmetic, so CasADi symbols
+work).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +37,7 @@ __all__ = [
     "as_impedance",
     "grid_thevenin",
     "operating_point",
+    "pcc_equation",
 ]
 
 
@@ -62,6 +66,20 @@ def solve_pcc_voltage(vg: float, P: float, Q: float, X: float | complex) -> floa
         return None
     u = 0.5 * (b + math.sqrt(disc))
     return math.sqrt(u) if u > 0 else None
+
+
+def pcc_equation(v: Any, P: Any, Q: Any, vg: Any, Z: complex) -> tuple[tuple[Any, Any],
+                                                                        tuple[Any, Any]]:
+    """The circuit as constraints: ``((lhs, rhs), (lhs2, rhs2))``.
+
+    ``lhs == rhs`` is ``(v^2 - a)^2 + b^2 = vg^2 v^2`` with ``Z (P + j Q) = a + j b``;
+    ``lhs2 >= rhs2`` (``2 v^2 >= vg^2 + 2 a``) selects the high-voltage root
+    that :func:`solve_pcc_voltage` returns. Plain arithmetic: floats, arrays
+    and CasADi symbols work.
+    """
+    a = Z.real * P - Z.imag * Q
+    b = Z.real * Q + Z.imag * P
+    return ((v**2 - a) ** 2 + b**2, vg**2 * v**2), (2.0 * v**2, vg**2 + 2.0 * a)
 
 
 def as_impedance(X: float | complex) -> complex:

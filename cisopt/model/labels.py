@@ -32,6 +32,7 @@ class LabelResult:
             in 1/s for ``eigen``; the signed distance of the eigenloci from -1
             for the GNC methods.
         extra: Method-specific columns (e.g. ``critical_hz``).
+        margin_unit: Unit of ``margin`` for display (``"1/s"`` for ``eigen``).
     """
 
     method: str
@@ -39,6 +40,7 @@ class LabelResult:
     stable: BoolArray
     margin: FloatArray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    margin_unit: str = ""
 
     def columns(self) -> dict[str, np.ndarray]:
         """Tidy columns ``vd, id, iq, stable, margin, *extra``."""
@@ -59,7 +61,7 @@ LabelMethod = Callable[..., LabelResult]
 
 def _label_eigen(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
     r = eigen_stability(ops, model=model)
-    return LabelResult("eigen", ops, r.stable, r.margin, {"critical_hz": r.critical_hz})
+    return LabelResult("eigen", ops, r.stable, r.margin, {"critical_hz": r.critical_hz}, "1/s")
 
 
 def _label_gnc(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
@@ -90,6 +92,7 @@ LABEL_METHODS: Registry[LabelMethod] = Registry("label method", "cisopt.label_me
 LABEL_METHODS.register("eigen", _label_eigen)
 LABEL_METHODS.register("gnc", _label_gnc)
 LABEL_METHODS.register("gnc-band", _label_gnc_band)
+LABEL_METHODS.seal_builtins()
 
 
 def label(

@@ -68,6 +68,7 @@ SYSTEMS.register("pq-lcl", SystemPreset("paper + outer P/Q loops + LCL filter",
                                         {"outer_pq": True, "lcl": True}))
 SYSTEMS.register("lcl", SystemPreset("paper + LCL filter (10 uF, 1.5 Ohm at the PCC)",
                                      {"lcl": True}))
+SYSTEMS.seal_builtins()
 DEFAULT_SYSTEM = "paper"
 
 

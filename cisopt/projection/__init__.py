@@ -31,8 +31,11 @@ for _cls in (BisectionProjector, NLPProjector, QPProjector, LimitsProjector, Ora
              NoFilter):
     PROJECTORS.register(_cls.name, _cls)
 del _cls
+PROJECTORS.seal_builtins()
 
 from cisopt.projection.bench import (  # noqa: E402 - reads the registry filled above
+    SLICE_CANDIDATES,
+    SLICE_METHODS,
     BenchRow,
     bench_projection,
     exact_distances,
@@ -52,6 +55,8 @@ __all__ = [
     "OperatingLimits",
     "OracleProjector",
     "PROJECTORS",
+    "SLICE_CANDIDATES",
+    "SLICE_METHODS",
     "PointSolution",
     "PointwiseProjector",
     "BenchRow",

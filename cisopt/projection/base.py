@@ -73,6 +73,11 @@ class Guarantee(enum.Enum):
     STABILITY = "stability"  #: A_op and S_tau (DNN2 >= tau)
     TRUTH = "truth"  #: A_op and eigenvalue stability (the white-box oracle)
 
+    @property
+    def enforces_stability(self) -> bool:
+        """Whether outputs are checked for stability (``STABILITY`` or ``TRUTH``)."""
+        return self in (Guarantee.STABILITY, Guarantee.TRUTH)
+
 
 @dataclass(frozen=True)
 class Bounds:
@@ -204,13 +209,14 @@ class Projector(ABC):
         fallback: The projector tried first when this one's output fails its
             final check (stage 1 of :meth:`_fallback`; ``None``: go straight
             to the lattice). :func:`~cisopt.projection.make_projector`
-            composes it from :attr:`fallback_method` (the paper's bisection).
+            composes it from :attr:`fallback_method` (the paper's bisection);
+            a projector built directly has none unless given one.
     """
 
     name: ClassVar[str] = "base"
     guarantee: ClassVar[Guarantee] = Guarantee.STABILITY
     #: Registered name of the projector that :func:`make_projector` composes
-    #: as this one's ``fallback`` (None: no secondary stage).
+    #: as this one's ``fallback`` (None: no fallback projector, the lattice only).
     fallback_method: ClassVar[str | None] = "bisection"
 
     def __init__(
@@ -496,6 +502,10 @@ class PointwiseProjector(Projector):
     The batch is first checked in one DNN2 call; admissible points are kept;
     each other point goes to :meth:`_solve_point` with a start point from
     :meth:`start_point`.
+
+    Built directly (``QPProjector()``), a projector has no bisection stage in
+    its fallback chain unless ``fallback=`` is given;
+    :func:`~cisopt.projection.make_projector` composes it.
     """
 
     #: Start where the segment to the origin crosses the DNN2 boundary.
@@ -504,6 +514,15 @@ class PointwiseProjector(Projector):
     #: projector's answer (the bisection) and return the nearest admissible
     #: of the candidates (the two local solutions and that answer itself).
     multistart: bool = False
+
+    def _set_multistart(self, multistart: bool) -> None:
+        """Enable the second start; it needs the composed fallback (refused without one)."""
+        if multistart and self.fallback is None:
+            raise InvalidParameterError(
+                f"{self.name}: multistart=True needs a fallback projector to seed the second "
+                "start; build it with make_projector (which composes the bisection) or pass "
+                "fallback=")
+        self.multistart = bool(multistart)
 
     def start_point(self, i_u: np.ndarray, bk: Bounds) -> tuple[np.ndarray, int]:
         """Start point ``(x0, evaluations)`` for one tentative point.

@@ -31,7 +31,7 @@ from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
 __all__ = ["BenchRow", "bench_projection", "format_table", "exact_distances", "rows_to_dicts",
-           "slice_projections", "SLICE_CANDIDATES"]
+           "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
 
 
 @dataclass(frozen=True)
@@ -194,8 +194,12 @@ SLICE_CANDIDATES = ((18.0, -8.7), (16.0, -16.0), (19.0, 4.0), (8.0, -18.0), (3.0
                     (-12.0, 16.0), (0.0, -9.0), (-18.0, -18.0))
 
 
+#: Methods :func:`slice_projections` draws by default.
+SLICE_METHODS = ("bisection", "nlp", "qp", "oracle")
+
+
 def slice_projections(region: StabilityRegion, vds: tuple[float, ...] | list[float],
-                      methods: tuple[str, ...] | list[str], *,
+                      methods: tuple[str, ...] | list[str] | None = None, *,
                       per_slice: int = 3) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Truly unstable tentative points on each slice and each method's projection of them.
 
@@ -210,5 +214,6 @@ def slice_projections(region: StabilityRegion, vds: tuple[float, ...] | list[flo
         bad = cand[~eigen_stability(cand, region.params).stable]
         raw.append(bad[:per_slice])
     pts = np.concatenate(raw) if raw else np.zeros((0, 3))
+    methods = SLICE_METHODS if methods is None else methods
     return {m: (pts, make_projector(m, region=region).project_currents(pts).op)
             for m in methods}

@@ -47,7 +47,7 @@ class NLPProjector(PointwiseProjector):
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
                  multistart: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.multistart = bool(multistart)
+        self._set_multistart(multistart)
         import casadi as ca
 
         f = self.region.to_casadi()

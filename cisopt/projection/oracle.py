@@ -2,7 +2,7 @@
 
 Ground truth instead of DNN2: an operating point is stable when every
 closed-loop eigenvalue has ``Re < -margin`` (batched eigenvalues of the
-converter-grid model, :func:`cisopt.model.stability.eigen_stability`). The
+converter-grid model, :func:`cisopt.model.eigen_stability`). The
 nearest such point in A_op at the measured vd is found by the dense polar
 search of :mod:`cisopt.projection.reference` (rays, bisection along each ray,
 angular refinement). Slow by design (thousands of eigen-solves per point);

@@ -60,7 +60,7 @@ class QPProjector(PointwiseProjector):
                  tol: float = 1e-6, trust_radius: float = 2.0, seed_on_segment: bool = True,
                  multistart: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.multistart = bool(multistart)
+        self._set_multistart(multistart)
         import osqp
 
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)

@@ -319,7 +319,9 @@ def _label_dnn2(ops: np.ndarray, model: Any, *, region: StabilityRegion | None =
     """
     region = region if region is not None else load_default_region(model.params)
     m = region.margin(ops, tau)
-    return LabelResult("dnn2", ops, m >= 0.0, m, {"probability": region.probability(ops)})
+    return LabelResult("dnn2", ops, m >= 0.0, m, {"probability": region.probability(ops)},
+                       "(logit - logit tau)")
 
 
 LABEL_METHODS.register("dnn2", _label_dnn2)
+LABEL_METHODS.seal_builtins()  # dnn2 is a built-in too
