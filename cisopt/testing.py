@@ -730,6 +730,10 @@ def check_safety_filter(env: Any, *, steps: int = 40, seed: int = 0) -> dict[str
     (:meth:`~cisopt.projection.Projector.admissible`); without it, the
     executed point at the measured vd does. Returns the status counts.
 
+    The environment under the filter must report what it executed and what
+    occurred, as :class:`~cisopt.envs.ESSFrequencyEnv` does: ``info`` keys
+    ``action_commanded`` (W, var) and ``op_after`` (vd, id, iq).
+
     Raises ``AssertionError`` starting ``check_safety_filter`` with the step.
     """
     rng = np.random.default_rng(seed)
