@@ -92,7 +92,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cisopt.envs.interface import Measurement
-from cisopt.errors import InvalidParameterError, did_you_mean
+from cisopt.errors import InvalidOperatingPointError, InvalidParameterError, did_you_mean
 from cisopt.model import (
     GridFollowingVSC,
     OperatingLimits,
@@ -267,11 +267,29 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (1 if self.p_only else 2,), dtype=np.float32)
         self.observation_space = spaces.Box(-10.0, 10.0, (6,), dtype=np.float32)
         self._t = 0
+        self._running = False
 
     # ------------------------------------------------ power <-> action
     def action_to_power(self, action: np.ndarray) -> tuple[float, float]:
-        """Normalized action -> (P in W, Q in var), clipped to the action box."""
-        a = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
+        """Normalized action -> (P in W, Q in var), clipped to the action box.
+
+        The action must be finite with the action space's shape; anything else
+        raises :class:`~cisopt.errors.InvalidOperatingPointError` naming it.
+        """
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidOperatingPointError(
+                f"action must be a numeric array of shape {self.action_space.shape}; "
+                f"got {action!r}") from None
+        if a.shape != self.action_space.shape and a.size != self.action_space.shape[0]:
+            raise InvalidOperatingPointError(
+                f"action must have shape {self.action_space.shape} (normalized P"
+                f"{'' if self.p_only else ', Q'} in [-1, 1]); got shape {a.shape}")
+        a = a.ravel()
+        if not np.all(np.isfinite(a)):
+            raise InvalidOperatingPointError(f"action must be finite; got {a.tolist()}")
+        a = np.clip(a, -1.0, 1.0)
         P = float(a[0]) * self.limits.p_max
         Q = 0.0 if self.p_only else float(a[1]) * self.limits.q_max
         return P, Q
@@ -289,7 +307,16 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------ what is measured
     def measure(self) -> Measurement:
         """The controller's measurement before its next action (:class:`Measurement`)."""
+        self._require_running()
         return Measurement(vd=self._vd, p=self._p, q=self._q, soc=self._soc, step=self._t)
+
+    def _require_running(self) -> None:
+        """Gymnasium's order: ``reset`` before ``step``, and again after an episode ends."""
+        if not self._running:
+            raise gym.error.ResetNeeded(
+                "call reset() before step(): " + ("the episode has ended (terminated or "
+                                                   "truncated)" if self._t else
+                                                   "the environment was never reset"))
 
     @property
     def measured_vd(self) -> float:
@@ -319,6 +346,8 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def scenario(self) -> Scenario:
         """The whole episode's disturbances and grid voltage (hidden truth, clairvoyant use)."""
+        if not hasattr(self, "_dp_seq"):
+            raise gym.error.ResetNeeded("call reset() before scenario(): no episode drawn yet")
         n = len(self._dp_seq)
         return Scenario(dp=self._dp_seq.copy(), vg=np.array([self._vg(t) for t in range(n)]),
                         soc0=self._soc0)
@@ -372,6 +401,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self._soc = float(rng.uniform(*p.soc_init))
         self._soc0 = self._soc
         self._t = 0
+        self._running = True
         self._df = 0.0
         self._p = 0.0
         self._q = 0.0
@@ -382,6 +412,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: np.ndarray):
         """Execute one decision step (see the module doc for the order of events)."""
+        self._require_running()
         p, lim = self.params, self.limits
         P_cmd, Q_cmd = self.action_to_power(action)
         vd_before = self._vd
@@ -466,4 +497,5 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         if collapse:
             reward -= p.collapse_penalty
         truncated = self._t >= p.episode_steps and not terminated
+        self._running = not (terminated or truncated)
         return self._obs(), reward, terminated, truncated, info

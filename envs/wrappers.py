@@ -49,7 +49,7 @@ the boundary cannot slip outside ``S_tau`` by rounding.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -78,7 +78,9 @@ class FilterOutcome:
         evals: Model evaluations of the projector (DNN2, or eigen-solves).
         iterations: Projector iterations.
         projector_time: Wall time of the projector call (s).
-        filter_time: Wall time of projector and guard (s).
+        filter_time: Wall time of projector and guard (s). The two wall times
+            are left out of equality (``==``), so that two runs of one seed
+            compare equal (gymnasium's determinism check sees ``info``).
         guard_scale: Scale the voltage guard applied (1: none; 0: zero power,
             also when the measured vd was out of range).
         reason: Why a fallback or infeasibility happened ('' otherwise).
@@ -93,8 +95,8 @@ class FilterOutcome:
     distance: float
     evals: int
     iterations: int
-    projector_time: float
-    filter_time: float
+    projector_time: float = field(compare=False)
+    filter_time: float = field(compare=False)
     guard_scale: float
     reason: str
     method: str
@@ -185,6 +187,13 @@ class SafetyFilter(gym.Wrapper):
         #: The grid the guard assumes: the nominal system's Thevenin equivalent.
         self.nominal_network: Thevenin = grid_thevenin(
             nominal if nominal is not None else projector.region.params)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the environment, and the projector's state if it keeps any (``reset()``)."""
+        reset = getattr(self.projector, "reset", None)
+        if callable(reset):
+            reset()
+        return self.env.reset(seed=seed, options=options)
 
     def step(self, action):
         """Project ``action`` at the measured vd and SOC, then execute it."""

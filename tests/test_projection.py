@@ -73,7 +73,8 @@ class _BrokenProjector(Projector):
 def test_unsafe_hook_output_is_never_executed():
     p = _BrokenProjector()
     res = p.project_currents([(171.5, 18.0, -8.7), (150.0, 0.0, 0.0)])
-    assert (res.status == Status.FALLBACK).all()
+    # the admissible input never reaches the hook; the other's unsafe output is refused
+    assert res.status.tolist() == [Status.FALLBACK, Status.UNCHANGED]
     assert p.region.is_safe(res.op).all()
     assert "final admissibility check" in res.reason[0]
 

@@ -112,6 +112,8 @@ class StubbedStability(BisectionProjector):
     def stable(self, vd, i):
         return np.ones(len(i), dtype=bool)
 
+    target_stable = stable
+
     def _project(self, i_u, b):
         n = len(i_u)
         return HookResult(b.clip(i_u), np.ones(n, bool), np.zeros(n, int), np.zeros(n, int))
@@ -128,9 +130,16 @@ class DistanceInWatts(BisectionProjector):
 
 
 class PullsInward(BisectionProjector):
-    """Pulls every answer, admissible inputs included, 1 % towards the origin."""
+    """Pulls every answer, admissible inputs included, 1 % towards the origin.
+
+    (The base class keeps admissible inputs away from the hook; this one
+    overrides that check so its hook sees them.)
+    """
 
     name = "pulls-inward"
+
+    def _raw_admissible(self, i, b, evals=None):
+        return np.zeros(len(i), dtype=bool)
 
     def _project(self, i_u, b):
         h = super()._project(i_u, b)
@@ -144,10 +153,15 @@ class ShrinksEdgePoints(LimitsProjector):
 
     name = "shrinks-edge-points"
 
+    def _raw_admissible(self, i, b, evals=None):
+        # points on the target boundary (where its answers land) are sent to the hook
+        t = b.shrunk(self.current_margin)
+        edge = t.contains(i, 1e-7) & ~t.contains(i * (1 + 1e-6), tol=0.0)
+        return super()._raw_admissible(i, b, evals) & ~edge
+
     def _project(self, i_u, b):
         h = super()._project(i_u, b)
-        edge = b.contains(i_u) & ~b.contains(i_u * (1 + 1e-6), tol=0.0)
-        h.i[edge] *= 0.9
+        h.i[b.contains(i_u, 1e-7)] *= 0.9  # an input already in the target set
         return h
 
 
@@ -167,6 +181,9 @@ class ForgetfulReset(BisectionProjector):
     """reset() is a no-op after construction: anchors and random stream carry over."""
 
     name = "forgetful-reset"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, update_anchors=True, **kwargs)  # the paper's stateful mode
 
     def reset(self):
         if not hasattr(self, "rng"):

@@ -10,6 +10,10 @@ benchmark.
 
 from cisopt.model import OperatingLimits
 from cisopt.projection.base import (
+    CHECK_TOL,
+    CURRENT_MARGIN,
+    EXACT_TOL,
+    LOGIT_MARGIN,
     Bounds,
     Guarantee,
     HookResult,
@@ -45,6 +49,10 @@ from cisopt.projection.bench import (  # noqa: E402 - reads the registry filled 
 )
 
 __all__ = [
+    "CHECK_TOL",
+    "CURRENT_MARGIN",
+    "EXACT_TOL",
+    "LOGIT_MARGIN",
     "BisectionProjector",
     "Bounds",
     "Guarantee",

@@ -32,7 +32,7 @@ import enum
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -41,6 +41,10 @@ from cisopt.model import OperatingLimits
 from cisopt.region import StabilityRegion, load_default_region, logit_of
 
 __all__ = [
+    "CHECK_TOL",
+    "CURRENT_MARGIN",
+    "EXACT_TOL",
+    "LOGIT_MARGIN",
     "Status",
     "OperatingLimits",
     "Bounds",
@@ -54,6 +58,22 @@ __all__ = [
 
 # OperatingLimits lives in the model layer (the ESS and its battery); it is
 # part of the projection contract and re-exported here.
+
+#: Output margin on the ratings (A): a point a projector *moves* lies at least
+#: this far inside every face of A_op (box, current disc, SOC power), so that it
+#: stays inside after a float32 round trip of the action (<= 2e-6 A at 100 V),
+#: a text file, or the environment's own checks.
+CURRENT_MARGIN = 1e-5
+#: Output margin on the learned set (logit units): a moved point of a DNN2
+#: filter has ``DNN2 logit >= logit tau + LOGIT_MARGIN``.
+LOGIT_MARGIN = 1e-3
+#: Tolerance of the final check of a moved point against the margin-shrunk
+#: A_op (A): below ``CURRENT_MARGIN``, so a point that passes is inside A_op by
+#: at least ``CURRENT_MARGIN - CHECK_TOL``. Solvers are set up to meet it.
+CHECK_TOL = 2e-6
+#: Tolerance of the admissibility of a tentative (unmoved) point (A): round-off
+#: of ``P / vd`` only; a tentative action exactly at a rating is admissible.
+EXACT_TOL = 1e-9
 
 
 class Status(enum.IntEnum):
@@ -89,7 +109,7 @@ class Bounds:
     iq_max: np.ndarray
     i_max: float
 
-    def contains(self, i: np.ndarray, tol: float = 1e-7) -> np.ndarray:
+    def contains(self, i: np.ndarray, tol: float = EXACT_TOL) -> np.ndarray:
         """Membership of currents ``(n, 2)``, or ``(n, c, 2)`` (c candidates per point).
 
         Point ``k``'s bounds apply to ``i[k]``; a small tolerance ``tol`` (A).
@@ -122,6 +142,10 @@ class Bounds:
         over = nrm > self.i_max
         x[over] *= (self.i_max / nrm[over])[:, None]
         return x[0] if one else x
+
+    def shrunk(self, m: float) -> Bounds:
+        """The same bounds ``m`` (A) inside every face: the target set of a projection."""
+        return Bounds(self.vd, self.id_lo + m, self.id_hi - m, self.iq_max - m, self.i_max - m)
 
     def __getitem__(self, k: slice | np.ndarray | int) -> Bounds:
         sel = np.atleast_1d(np.arange(self.vd.size)[k])
@@ -240,24 +264,36 @@ class Projector(ABC):
             raise InvalidParameterError(
                 f"fallback must be a Projector or None; got {type(fallback).__name__}")
         self.fallback = fallback
+        #: Output margins (module constants; ``LOGIT_MARGIN`` for the DNN2 filters).
+        self.logit_margin = LOGIT_MARGIN
+        self.current_margin = CURRENT_MARGIN
         self._fallback_lattice = _polar_lattice(self.limits.i_max)
 
     # ----------------------------------------------------------- helpers
     def margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
-        """DNN2 margin (logit minus ``logit tau``) at currents ``i`` (n, 2) and ``vd`` (n,)."""
-        return self.region.margin(np.column_stack([vd, i]), self.tau, validate=False)
+        """Margin beyond the *target* learned set: DNN2 logit - logit tau - ``LOGIT_MARGIN``.
+
+        What the methods search on: ``>= 0`` where a moved point may land. At
+        currents ``i`` (n, 2) and ``vd`` (n,); ``-inf`` outside the region's domain.
+        """
+        return self.region.margin(np.column_stack([vd, i]), self.tau,
+                                  validate=False) - self.logit_margin
 
     def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """Signed margin of this projector's stability check, ``>= 0`` where it admits.
 
-        DNN2 filters: :meth:`margin` (logit units). The oracle overrides it with
-        the eigenvalue margin beyond its required one (1/s). The safety
-        filter's voltage guard asks this of the post-action point.
+        DNN2 filters: DNN2 logit minus logit tau (logit units). The oracle
+        overrides it with the eigenvalue margin beyond its required one (1/s).
+        The safety filter's voltage guard asks this of the post-action point.
         """
-        return self.margin(vd, i)
+        return self.region.margin(np.column_stack([vd, i]), self.tau, validate=False)
 
     def stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """The stability check of the guarantee: DNN2 >= tau (the oracle: eigenvalues)."""
+        return self.stability_margin(vd, i) >= 0.0
+
+    def target_stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """The stability check of a moved point: inside by the output margin (``margin >= 0``)."""
         return self.margin(vd, i) >= 0.0
 
     def admissible(self, vd: object, i: object, soc: object | None = None) -> np.ndarray:
@@ -279,12 +315,11 @@ class Projector(ABC):
         ok = (v >= lim.v_min) & (v <= lim.v_max)
         if ok.any():
             s = None if soc is None else np.broadcast_to(np.asarray(soc, float), v.shape)[ok]
-            ok[ok] = self._admissible(i[ok], self.bounds(v[ok], s), np.zeros(int(ok.sum()),
-                                                                            dtype=int))
+            ok[ok] = self._check(i[ok], self.bounds(v[ok], s), EXACT_TOL, self.stable, None)
         return ok
 
     def bounds(self, vd: np.ndarray, soc: np.ndarray | None) -> Bounds:
-        """A_op in currents at each measured vd (and SOC)."""
+        """A_op in currents at each measured vd (and SOC), exact (no output margin)."""
         lim = self.limits
         p_hi = np.full(vd.shape, lim.p_max)
         p_lo = -p_hi
@@ -373,26 +408,60 @@ class Projector(ABC):
                           s: np.ndarray | None) -> tuple:
         """The hook, the final guarantee check and the fallback chain for vd in range."""
         n = a.shape[0]
-        b = self.bounds(v, s)
+        exact = self.bounds(v, s)
         if self.guarantee is Guarantee.BOX:
             i = self.clip_box(a) / v[:, None]
             status = np.where(np.all(i == i_u, axis=1), Status.UNCHANGED, Status.PROJECTED)
             return i, status, np.zeros(n, dtype=int), np.zeros(n, dtype=int), [""] * n
-        hook = self._project(i_u, b)
-        i, ok = hook.i.copy(), hook.ok.copy()
-        evals, iters = hook.evals.copy(), hook.iterations.copy()
-        reasons = list(hook.reason) if hook.reason else [""] * n
-        ok &= np.all(np.isfinite(i), axis=1)
-        # The hard guarantee: check every output, then the fallback chain.
-        good = ok & self._admissible(i, b, evals)
-        status = np.where(np.all(np.abs(i - i_u) <= 1e-12, axis=1),
-                          Status.UNCHANGED, Status.PROJECTED)
-        for k in np.flatnonzero(~good):
+        i = i_u.copy()
+        status = np.full(n, Status.UNCHANGED, dtype=np.int8)
+        evals = np.zeros(n, dtype=int)
+        iters = np.zeros(n, dtype=int)
+        reasons = [""] * n
+        # 1. a tentative action already admissible (exactly) is executed as given
+        try:
+            raw_ok = self._raw_admissible(i_u, exact, evals)
+        except Exception as exc:  # the region or the model itself failed: nothing is checked
+            why = f"admissibility check failed ({type(exc).__name__}: {exc}); zero power executed"
+            return (np.zeros((n, 2)), np.full(n, Status.INFEASIBLE, dtype=np.int8), evals,
+                    iters, [why] * n)
+        todo = np.flatnonzero(~raw_ok)
+        if todo.size == 0:
+            return i, status, evals, iters, reasons
+        # 2. the method moves the others into the target set (A_op and S_tau with margins)
+        b = exact[todo].shrunk(self.current_margin)
+        try:
+            hook = self._project(i_u[todo], b)
+            out, ok = np.array(hook.i, dtype=float), np.array(hook.ok, dtype=bool)
+            evals[todo] += hook.evals
+            iters[todo] = hook.iterations
+            why = list(hook.reason) if hook.reason else [""] * todo.size
+        except Exception as exc:  # a solver raised: every point of the call falls back
+            out, ok = i_u[todo].copy(), np.zeros(todo.size, dtype=bool)
+            why = [f"{self.name}: {type(exc).__name__}: {exc}"] * todo.size
+        ok &= np.all(np.isfinite(out), axis=1)
+        # 3. the hard guarantee: check every moved output, then the fallback chain
+        good = ok.copy()
+        if good.any():
+            sel = np.flatnonzero(good)
+            ev = np.zeros(sel.size, dtype=int)
+            try:
+                good[sel] = self._in_target(out[sel], b[sel], ev)
+            except Exception as exc:
+                good[sel] = False
+                for j in sel:
+                    why[j] = f"final check raised {type(exc).__name__}: {exc}"
+            evals[todo[sel]] += ev
+        for j, k in enumerate(todo):
+            i[k], status[k], reasons[k] = out[j], Status.PROJECTED, why[j]
+            if good[j]:
+                continue
             if not reasons[k]:
                 reasons[k] = "output failed the final admissibility check"
-            ik, st, ek = self._fallback(i_u[k], b[k])
+            ik, st, ek, extra = self._fallback(i_u[k], b[j])
             i[k], status[k] = ik, st
             evals[k] += ek
+            reasons[k] += extra
             if st is Status.INFEASIBLE:
                 reasons[k] += "; no admissible fallback found, zero power executed"
         return i, status, evals, iters, reasons
@@ -411,18 +480,29 @@ class Projector(ABC):
         return self.project(o[:, 1:3] * o[:, 0:1], o[:, 0], soc)
 
     # ----------------------------------------------------- guarantee
-    def _admissible(self, i: np.ndarray, b: Bounds, evals: np.ndarray) -> np.ndarray:
-        inside = b.contains(i)
+    def _raw_admissible(self, i: np.ndarray, b: Bounds,
+                        evals: np.ndarray | None = None) -> np.ndarray:
+        """Exact admissibility (A_op to round-off, :meth:`stable`) of tentative points."""
+        return self._check(i, b, EXACT_TOL, self.stable, evals)
+
+    def _in_target(self, i: np.ndarray, b: Bounds, evals: np.ndarray | None = None) -> np.ndarray:
+        """Moved points against the target set: margin-shrunk ``b``, :meth:`target_stable`."""
+        return self._check(i, b, CHECK_TOL, self.target_stable, evals)
+
+    def _check(self, i: np.ndarray, b: Bounds, tol: float, stable: Any,
+               evals: np.ndarray | None) -> np.ndarray:
+        inside = b.contains(i, tol)
         if self.guarantee is Guarantee.LIMITS:
             return inside
         ok = inside.copy()
         if inside.any():
             sel = np.flatnonzero(inside)
-            ok[sel] = self.stable(b.vd[sel], i[sel])
-            evals[sel] += 1
+            ok[sel] = stable(b.vd[sel], i[sel])
+            if evals is not None:
+                evals[sel] += 1
         return ok
 
-    def _fallback(self, i_u: np.ndarray, b: Bounds) -> tuple[np.ndarray, Status, int]:
+    def _fallback(self, i_u: np.ndarray, b: Bounds) -> tuple[np.ndarray, Status, int, str]:
         """The fallback chain for one point whose output failed.
 
         1. The composed :attr:`fallback` projector (by default the paper's
@@ -431,27 +511,38 @@ class Projector(ABC):
            out to ``i_max``) filtered by A_op and the stability check in one
            batched call, the admissible point nearest the tentative one;
         3. zero power with status ``INFEASIBLE`` if nothing is admissible.
+
+        Every stage is checked against the target set ``b`` (margin-shrunk), and
+        an exception of a stage moves on to the next. Returns ``(point, status,
+        evaluations, text to append to the reason)``.
         """
-        n_ev = 0
+        n_ev, extra = 0, ""
         if self.fallback is not None:
-            h = self.fallback._project(i_u[None], b)
-            n_ev += int(h.evals[0])
-            ev = np.zeros(1, dtype=int)
-            if h.ok[0] and np.all(np.isfinite(h.i[0])) and self._admissible(h.i, b, ev)[0]:
-                return h.i[0], Status.FALLBACK, n_ev + int(ev[0])
+            try:
+                h = self.fallback._project(i_u[None], b)
+                n_ev += int(h.evals[0])
+                ev = np.zeros(1, dtype=int)
+                if (h.ok[0] and np.all(np.isfinite(h.i[0]))
+                        and self._in_target(np.asarray(h.i, float), b, ev)[0]):
+                    return np.asarray(h.i[0], float), Status.FALLBACK, n_ev + int(ev[0]), extra
+            except Exception as exc:  # the fallback projector's own solver failed
+                extra = f"; fallback {self.fallback.name} raised {type(exc).__name__}: {exc}"
         lat = self._fallback_lattice
-        inside = b.contains(lat)
-        cand = lat[inside]
-        if self.guarantee is Guarantee.LIMITS:
+        try:
+            inside = b.contains(lat, CHECK_TOL)
+            cand = lat[inside]
             ok = np.ones(len(cand), dtype=bool)
-        else:
-            ok = self.stable(np.full(len(cand), b.vd[0]), cand) if len(cand) else np.zeros(0, bool)
-            n_ev += len(cand)
+            if self.guarantee is not Guarantee.LIMITS and len(cand):
+                ok = self.target_stable(np.full(len(cand), b.vd[0]), cand)
+                n_ev += len(cand)
+        except Exception as exc:  # nothing can be checked
+            return (np.zeros(2), Status.INFEASIBLE, n_ev,
+                    extra + f"; lattice check raised {type(exc).__name__}: {exc}")
         if not ok.any():
-            return np.zeros(2), Status.INFEASIBLE, n_ev
+            return np.zeros(2), Status.INFEASIBLE, n_ev, extra
         good = cand[ok]
         k = int(np.argmin(np.hypot(*(good - i_u).T)))
-        return good[k], Status.FALLBACK, n_ev
+        return good[k], Status.FALLBACK, n_ev, extra
 
     def bisect_to_feasible(
         self, vd: np.ndarray, x: np.ndarray, anchor: np.ndarray | None, bk: Bounds,
@@ -551,8 +642,12 @@ class PointwiseProjector(Projector):
         raw_ok = b.contains(i_u) & (self.margin(b.vd, i_u) >= 0.0)
         for k in np.flatnonzero(~raw_ok):
             bk = b[k]
-            x0, e0 = self.start_point(i_u[k], bk)
-            sol = self._solve_point(i_u[k], x0, bk)
+            try:
+                x0, e0 = self.start_point(i_u[k], bk)
+                sol = self._solve_point(i_u[k], x0, bk)
+            except Exception as exc:  # the solver raised: this point falls back, with why
+                ok[k], reason[k] = False, f"{self.name}: {type(exc).__name__}: {exc}"
+                continue
             out[k], ok[k] = sol.i, sol.ok
             evals[k] += e0 + sol.evals
             iters[k] = sol.iterations
@@ -587,7 +682,7 @@ class PointwiseProjector(Projector):
             return first.i, False, evals, iters
         c = np.asarray(cands)
         ev = np.zeros(len(c), dtype=int)
-        adm = self._admissible(c, bk[np.zeros(len(c), dtype=int)], ev)
+        adm = self._in_target(c, bk[np.zeros(len(c), dtype=int)], ev)
         evals += int(ev.sum())
         if not adm.any():
             return first.i, first.ok, evals, iters

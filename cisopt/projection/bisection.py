@@ -43,8 +43,14 @@ class BisectionProjector(Projector):
         eps_r: ``eps_r``, radius tolerance (A).
         anchors: Initial anchor currents ``(k, 2)`` (default: the origin).
         max_anchors: Capacity of the anchor set.
-        update_anchors: Add projected points to the anchors (Algorithm 2).
-        seed: Seed of the random directions.
+        update_anchors: Add projected points to the anchors (Algorithm 2, line
+            11). Off by default: then the projector is a pure function of its
+            input (the same action at the same vd gives the same answer,
+            whatever came before and in whatever order a batch lists it). On,
+            it reproduces the paper's stateful Algorithm 2 (:meth:`reset`
+            restores the initial anchors).
+        seed: Seed of the random directions: the same set, drawn afresh from
+            ``seed`` at every call (one draw per radius step, shared by the batch).
 
     Example:
         >>> p = BisectionProjector(n_directions=32, seed=0)
@@ -64,7 +70,7 @@ class BisectionProjector(Projector):
         eps_r: float = 5e-3,
         anchors: np.ndarray | None = None,
         max_anchors: int = 16,
-        update_anchors: bool = True,
+        update_anchors: bool = False,
         seed: int = 0,
         **kwargs,
     ) -> None:
@@ -86,7 +92,7 @@ class BisectionProjector(Projector):
         self.reset()
 
     def reset(self) -> None:
-        """Restore the initial anchors and the random stream."""
+        """Restore the initial anchors and the random stream (what ``update_anchors`` changes)."""
         self.anchors = self._initial_anchors.copy()
         self.rng = np.random.default_rng(self.seed)
 
@@ -108,6 +114,8 @@ class BisectionProjector(Projector):
         ok = np.ones(n, dtype=bool)
         reason = [""] * n
         anchors = self.anchors
+        # stateless by default: the same directions at every call (paper mode: one stream)
+        rng = self.rng if self.update_anchors else np.random.default_rng(self.seed)
         # the tentative point and every anchor at each point's vd: one DNN2 call
         pts = np.concatenate([i_u[:, None, :], np.broadcast_to(anchors, (n, *anchors.shape))],
                              axis=1)
@@ -141,7 +149,7 @@ class BisectionProjector(Projector):
             if not active.any():
                 break
             r = 0.5 * (r_lo + r_hi)
-            ang = self.rng.uniform(0.0, 2 * np.pi, self.n_directions)
+            ang = rng.uniform(0.0, 2 * np.pi, self.n_directions)
             dirs[:, n_anc:, 0] = np.cos(ang)
             dirs[:, n_anc:, 1] = np.sin(ang)
             a_idx = np.flatnonzero(active)

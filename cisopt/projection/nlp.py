@@ -54,7 +54,10 @@ class NLPProjector(PointwiseProjector):
         x = ca.SX.sym("x", 2)
         p = ca.SX.sym("p", 3)  # vd, iu_d, iu_q
         obj = ca.sumsqr(x - p[1:3])
-        g = ca.vertcat(f(ca.vertcat(p[0], x)) - self.logit_tau, ca.sumsqr(x))
+        # the target set: DNN2 logit >= logit tau + LOGIT_MARGIN (+ delta), inside the disc
+        # by CURRENT_MARGIN
+        g = ca.vertcat(f(ca.vertcat(p[0], x)) - self.logit_tau - self.logit_margin,
+                       ca.sumsqr(x))
         opts = {
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
@@ -63,11 +66,15 @@ class NLPProjector(PointwiseProjector):
             "ipopt.tol": float(tol),
             "ipopt.acceptable_iter": 0,
             "ipopt.mu_strategy": "adaptive",
+            # IPOPT's tolerances agree with the final check (CHECK_TOL): variable bounds
+            # are not relaxed, the constraints are met to far below it
+            "ipopt.bound_relax_factor": 0.0,
+            "ipopt.constr_viol_tol": 1e-10,
         }
         self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
                                  opts)
         self._lbg = np.array([float(delta), -np.inf])
-        self._ubg = np.array([np.inf, self.limits.i_max**2])
+        self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])
 
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
         lbx = [bk.id_lo[0], -bk.iq_max[0]]
@@ -77,6 +84,13 @@ class NLPProjector(PointwiseProjector):
         st = self._solver.stats()
         evals = int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
         x = np.asarray(sol["x"], dtype=float).ravel()
-        good = bool(st.get("success", False)) and bool(np.all(np.isfinite(x)))
-        why = "" if good else f"IPOPT: {st.get('return_status', 'failed')}"
+        status = st.get("return_status", "unknown")
+        finite = bool(np.all(np.isfinite(x)))
+        good = bool(st.get("success", False)) and finite
+        if good:
+            why = ""
+        elif not finite:
+            why = f"IPOPT returned a non-finite solution (status {status})"
+        else:
+            why = f"IPOPT: {status}"
         return PointSolution(x, good, evals, int(st.get("iter_count", 0)), why)

@@ -55,6 +55,10 @@ class OracleProjector(Projector):
         ops = np.column_stack([vd, i])
         return eigen_stability(ops, model=self._model).margin > self.eig_margin
 
+    def target_stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """A moved point: the same eigenvalue test (``margin`` is its margin, 1/s)."""
+        return self.stable(vd, i)
+
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
         out = i_u.copy()

@@ -66,17 +66,12 @@ class QPProjector(PointwiseProjector):
         self.max_sqp, self.delta, self.tol = int(max_sqp), float(delta), float(tol)
         self.trust_radius = float(trust_radius)
         self.seed_on_segment = bool(seed_on_segment)
-        self._i_lim = self.limits.i_max
+        self._i_lim = self.limits.i_max - self.current_margin  # the target disc
         A = np.vstack([[1.0, 1.0], np.eye(2), [1.0, 1.0]])
         self._A = sp.csc_matrix(A)
         self._m = A.shape[0]
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            sp.csc_matrix(2.0 * np.eye(2)), np.zeros(2), self._A,
-            np.full(self._m, -np.inf), np.full(self._m, np.inf),
-            verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=False, max_iter=4000,
-            warm_starting=True,
-        )
+        self._osqp = osqp
+        self._setup()
         S = osqp.SolverStatus
         self._status_solved = {S.OSQP_SOLVED.value, S.OSQP_SOLVED_INACCURATE.value}
         self._status_infeasible = {S.OSQP_PRIMAL_INFEASIBLE.value,
@@ -88,6 +83,23 @@ class QPProjector(PointwiseProjector):
                   for c in range(2)]
             for row in (0, 3)
         }
+
+    def _setup(self) -> None:
+        """A fresh OSQP workspace (set up once per projected point, then updated per SQP step).
+
+        A workspace carries state from solve to solve (its factorization, rho); a
+        fresh one per point makes the answer a function of the input alone.
+        """
+        self._solver = self._osqp.OSQP()
+        self._solver.setup(
+            sp.csc_matrix(2.0 * np.eye(2)), np.zeros(2), self._A,
+            np.full(self._m, -np.inf), np.full(self._m, np.inf),
+            verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=False, max_iter=4000,
+            warm_starting=True,
+            # rho adapts every 25 iterations, not on a wall-clock estimate (OSQP's
+            # default 0 times the setup): the same input gives the same iterates
+            adaptive_rho_interval=25,
+        )
 
     def _qp(self, i_u, x_k, g_k, grad, bk, delta, radius):
         lo = np.array([bk.id_lo[0], -bk.iq_max[0]])
@@ -103,20 +115,24 @@ class QPProjector(PointwiseProjector):
         lower = np.concatenate([[delta - g_k + grad @ x_k], lo_t, np.full(self._m - 3, -np.inf)])
         upper = np.concatenate([[np.inf], hi_t, np.full(self._m - 3, self._i_lim)])
         self._solver.update(q=-2.0 * i_u, Ax=Ax, l=lower, u=upper)
-        self._solver.warm_start(x=x_k)
+        self._solver.warm_start(x=x_k, y=np.zeros(self._m))  # duals from zero: no carried state
         res = self._solver.solve(raise_error=False)
+        status = str(res.info.status)
         if res.info.status_val in self._status_solved:
-            return bk.clip(res.x), True, res.info.iter
+            x = _refine_active_set(np.asarray(res.x, float), i_u, grad, lower[0], lo_t, hi_t,
+                                   normal, self._i_lim)
+            return bk.clip(x), True, res.info.iter, status
         if res.info.status_val in self._status_infeasible:
             # the linearized row cannot be met inside the trust region: take the
             # steepest-ascent step of length `radius` instead
             gn = np.hypot(*grad)
             if gn == 0 or not np.isfinite(gn):
-                return res.x, False, res.info.iter
-            return bk.clip(x_k + radius * grad / gn), True, res.info.iter
-        return res.x, False, res.info.iter
+                return res.x, False, res.info.iter, status
+            return bk.clip(x_k + radius * grad / gn), True, res.info.iter, status
+        return res.x, False, res.info.iter, status
 
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
+        self._setup()
         vd = bk.vd
         x = x0
         evals = iters = 0
@@ -125,9 +141,9 @@ class QPProjector(PointwiseProjector):
         radius = self.trust_radius
         g_prev = -np.inf
         solved_any = False
-        for _ in range(self.max_sqp):
+        for k_sqp in range(self.max_sqp):
             g, grad = self.region.grad_logit(np.array([[vd[0], *x]]))
-            g = float(g[0]) - self.logit_tau  # the margin, with its gradient
+            g = float(g[0]) - self.logit_tau - self.logit_margin  # the target margin
             grad = grad[0, 1:3]
             evals += 1
             if g >= 0 and (best_feasible is None
@@ -138,10 +154,13 @@ class QPProjector(PointwiseProjector):
             elif g > g_prev:
                 radius = min(2.0 * radius, 4.0 * self.limits.i_max)
             g_prev = g
-            x_new, solved, it = self._qp(i_u, x, g, grad, bk, delta, radius)
+            x_new, solved, it, status = self._qp(i_u, x, g, grad, bk, delta, radius)
             iters += int(it)
             if not solved or not np.all(np.isfinite(x_new)):
-                break
+                # a failed solve (max_iter, non-optimal, NaN) ends the method here: the
+                # point goes to the fallback chain, with the solver's status as the reason
+                return PointSolution(x, False, evals, iters,
+                                     f"qp: OSQP status {status!r} at SQP iteration {k_sqp}")
             solved_any = True
             step = np.hypot(*(x_new - x))
             x = x_new
@@ -156,7 +175,44 @@ class QPProjector(PointwiseProjector):
             x, e, found = self.bisect_to_feasible(vd, x, best_feasible, bk)
             evals += e
             if not found:
-                why = ("qp: OSQP failed" if not solved_any
-                       else "qp: no DNN2-feasible point after SQP and backtracking")
-                return PointSolution(x, False, evals, iters, why)
+                return PointSolution(x, False, evals, iters,
+                                     "qp: no DNN2-feasible point after SQP and backtracking")
         return PointSolution(x, True, evals, iters)
+
+
+def _refine_active_set(x: np.ndarray, i_u: np.ndarray, grad: np.ndarray, g_lo: float,
+                       lo: np.ndarray, hi: np.ndarray, normal: np.ndarray,
+                       i_lim: float, tol: float = 1e-7) -> np.ndarray:
+    """The exact solution of the 2-variable QP on the constraints OSQP found active.
+
+    ``min |x - i_u|^2`` s.t. ``grad . x >= g_lo``, ``lo <= x <= hi``,
+    ``normal . x <= i_lim``. OSQP's ADMM iterate agrees with the optimum only
+    to its tolerance, and its last bits vary from run to run; the rows active
+    at OSQP's answer (within ``tol``) define an equality-constrained problem
+    whose solution is closed-form (one row: a projection onto a line; two: the
+    intersection). It replaces OSQP's answer when it is feasible, so that the
+    same input gives the same output to the bit. Otherwise OSQP's answer stays.
+    """
+    rows = [(grad, g_lo)] if abs(grad @ x - g_lo) <= tol * max(1.0, abs(g_lo)) else []
+    for k in range(2):
+        e = np.eye(2)[k]
+        if abs(x[k] - lo[k]) <= tol * max(1.0, abs(lo[k])):
+            rows.append((e, lo[k]))
+        elif abs(x[k] - hi[k]) <= tol * max(1.0, abs(hi[k])):
+            rows.append((e, hi[k]))
+    if abs(normal @ x - i_lim) <= tol * max(1.0, i_lim):
+        rows.append((normal, i_lim))
+    if not rows:
+        cand = i_u.copy()
+    elif len(rows) == 1:
+        a, c = rows[0]
+        cand = i_u + (c - a @ i_u) / (a @ a) * a
+    else:
+        M = np.array([rows[0][0], rows[1][0]])
+        if abs(np.linalg.det(M)) < 1e-12:
+            return x
+        cand = np.linalg.solve(M, np.array([rows[0][1], rows[1][1]]))
+    feasible = (grad @ cand >= g_lo - tol and np.all(cand >= lo - tol)
+                and np.all(cand <= hi + tol) and normal @ cand <= i_lim + tol)
+    return cand if feasible and np.hypot(*(cand - x)) <= 1e-6 else x
+

@@ -57,8 +57,9 @@ class LimitsProjector(Projector):
         self._iu = cp.Parameter(2)
         self._lo = cp.Parameter(2)
         self._hi = cp.Parameter(2)
+        # the target set: A_op shrunk by CURRENT_MARGIN (the hook's bounds carry the box)
         cons = [self._x >= self._lo, self._x <= self._hi,
-                cp.norm(self._x, 2) <= self.limits.i_max]
+                cp.norm(self._x, 2) <= self.limits.i_max - self.current_margin]
         self._prob = cp.Problem(cp.Minimize(cp.sum_squares(self._x - self._iu)), cons)
         self._solver = solver
 
