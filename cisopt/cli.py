@@ -8,19 +8,131 @@ that names the field and the accepted range.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import io
 import json
+import math
+import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
-from cisopt.errors import CisoptError, InputFileError
+from cisopt.errors import CisoptError, InputFileError, InvalidParameterError
+from cisopt.validate import (
+    finite_in_range,
+    input_file,
+    integer_in_range,
+    n_jobs,
+    output_dir,
+    output_file,
+    parse_float,
+    parse_int,
+)
 
-__all__ = ["main", "read_operating_points"]
+__all__ = ["main", "read_operating_points", "build_parser"]
+
+#: The range of an operating point the command line accepts, ``field: (lo, lo excluded, hi,
+#: unit)``: any physical point (the model labels points far outside the paper's box), but
+#: finite and bounded, so that ``1e308`` is refused by name instead of overflowing.
+POINT_RANGES: dict[str, tuple[float, bool, float, str]] = {
+    "vd": (0.0, True, 1e6, "V"),
+    "id": (-1e6, False, 1e6, "A"),
+    "iq": (-1e6, False, 1e6, "A"),
+}
+#: Largest scan (operating points x frequencies) the command line starts.
+MAX_SCAN_CELLS = 20_000_000
+#: Largest count of tentative actions ``bench projection`` accepts (``--n``, ``--oracle-n``).
+MAX_BENCH_N = 10_000_000
+#: Seeds the command line accepts where the library takes any unsigned 32-bit seed.
+SEED_RANGE = (0, 2**32 - 1)
+
+
+# ------------------------------------------------------- refusals, one line each
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line: ``cisopt VERB: error: ...``."""
+
+    def error(self, message: str) -> NoReturn:
+        # "argument --steps: must be ..." (from a type function) -> "--steps must be ..."
+        m = re.fullmatch(r"argument ([^:]+): (must .*)", message, flags=re.S)
+        if m:
+            message = f"{m.group(1)} {m.group(2)}"
+        print(f"{self.prog}: error: {_one_line(message)}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _one_line(message: object) -> str:
+    return re.sub(r"\s*\n\s*", " ", str(message)).strip()
+
+
+def _typed(check: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse ``type=``: ``check(text)``; a refusal names the option (see ``_Parser``)."""
+
+    def parse(text: str) -> Any:
+        try:
+            return check(text)
+        except InvalidParameterError as exc:
+            raise argparse.ArgumentTypeError(str(exc).strip()) from None
+
+    return parse
+
+
+#: A number (its range is checked by the configuration it goes into).
+_REAL = _typed(lambda t: parse_float("", t))
+#: An integer (its range is checked by the configuration it goes into).
+_INT = _typed(lambda t: parse_int("", t))
+_SEED = _typed(lambda t: integer_in_range("", parse_int("", t), *SEED_RANGE))
+_JOBS = _typed(lambda t: n_jobs("", parse_int("", t)))
+_TAU = _typed(lambda t: finite_in_range("", parse_float("", t), 0.0, 1.0, lo_open=True,
+                                        hi_open=True))
+
+
+def _real_in(lo: float | None, hi: float | None, **kw: Any) -> Callable[[str], float]:
+    return _typed(lambda t: finite_in_range("", parse_float("", t), lo, hi, **kw))
+
+
+def _int_in(lo: int, hi: int) -> Callable[[str], int]:
+    return _typed(lambda t: integer_in_range("", parse_int("", t), lo, hi))
+
+
+def _check_point_value(field: str, value: Any, *, name: str | None = None,
+                      where: str = "") -> float:
+    """One coordinate of an operating point within :data:`POINT_RANGES` (named ``name``)."""
+    lo, strict, hi, unit = POINT_RANGES[field]
+    return finite_in_range(field if name is None else name, value, lo, hi, lo_open=strict,
+                           unit=unit, where=where)
+
+
+def _point(field: str) -> Callable[[str], float]:
+    return _typed(lambda t: _check_point_value(field, parse_float("", t), name=""))
+
+
+@contextlib.contextmanager
+def _as_options(options: Mapping[str, str]) -> Iterator[None]:
+    """Name a configuration field's refusal by the option that set it (``--noise``)."""
+    try:
+        yield
+    except InvalidParameterError as exc:
+        msg = str(exc)
+        m = re.match(r"(\w+)(?: and (\w+))? ", msg)
+        if m and m.group(1) in options and (m.group(2) is None or m.group(2) in options):
+            head = options[m.group(1)]
+            if m.group(2):
+                head += f" and {options[m.group(2)]}"
+            raise InvalidParameterError(head + msg[m.end() - 1:]) from None
+        raise
+
+
+def _image_file(name: str, path: str) -> Path:
+    """An output image path with a suffix matplotlib can write."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    suffixes = tuple(f".{k}" for k in FigureCanvasBase.get_supported_filetypes())
+    return output_file(name, path, suffixes=suffixes, sidecar=True)
 
 
 # ---------------------------------------------------------------- helpers
@@ -55,11 +167,11 @@ def _add_point_options(p: argparse.ArgumentParser, *, required: bool = False,
                        what: str = "of one point", measured: bool = False) -> None:
     vd_what = "measured " if measured else ""
     cur = "tentative " if measured else ""
-    p.add_argument("--vd", type=float, required=required,
+    p.add_argument("--vd", type=_point("vd"), required=required,
                    help=f"{vd_what}PCC d-axis voltage (V, peak phase) {what}")
-    p.add_argument("--id", type=float, required=required,
+    p.add_argument("--id", type=_point("id"), required=required,
                    help=f"{cur}d-axis current (A) {what}")
-    p.add_argument("--iq", type=float, required=required,
+    p.add_argument("--iq", type=_point("iq"), required=required,
                    help=f"{cur}q-axis current (A) {what}; write --iq=-8.7 when negative")
 
 
@@ -71,8 +183,8 @@ def _add_backend_options(p: argparse.ArgumentParser, *, default: str | None,
                    help="where the independent cells run: serial, joblib (one process per "
                    f"core) or ray (default {default or 'joblib'})")
     p.add_argument("--address", help="Ray cluster address (default: a local instance)")
-    p.add_argument("--jobs", type=int, default=jobs_default,
-                   help="joblib workers (default: all cores)")
+    p.add_argument("--jobs", type=_JOBS, default=jobs_default,
+                   help="joblib workers, a non-zero integer (default: all cores, -1)")
 
 
 def _params(args: argparse.Namespace):
@@ -84,47 +196,74 @@ def _params(args: argparse.Namespace):
 def read_operating_points(path: str | Path) -> tuple[list[dict[str, str]], list[str], np.ndarray]:
     """Read a CSV with columns ``vd,id,iq`` (others are kept).
 
-    Returns ``(rows, fieldnames, ops)``. A missing file or column, or a value
-    that is not a finite number, raises :class:`~cisopt.errors.InputFileError`
-    naming the file, the row and the column; nothing is dropped.
+    Returns ``(rows, fieldnames, ops)``. Refused with :class:`~cisopt.errors.InputFileError`
+    naming the file and its line (1-based, the header is line 1): a missing
+    or binary file, an empty file, a header without ``vd,id,iq``, with an
+    empty or a duplicated column name, a row with more or fewer fields than
+    the header, a header without rows, and a value that is not a plain
+    decimal number (``1_50`` too, which Python's ``float()`` reads as 150) or
+    outside :data:`POINT_RANGES`. Nothing is dropped.
     """
-    from cisopt.model import as_operating_points
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"input file {str(path)!r} does not exist")
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        fields = [f.strip() for f in (reader.fieldnames or [])]
-        reader.fieldnames = fields
+    path = input_file("--input", path)
+    name = path.name
+    data = path.read_bytes()
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise InputFileError(f"{name} must be a UTF-8 text CSV; got binary content "
+                             f"(a NUL byte at offset {nul})")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputFileError(f"{name} must be a UTF-8 text CSV; got binary content "
+                             f"(byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    if not text.strip():
+        raise InputFileError(f"{name} must start with a header line naming the columns "
+                             "vd,id,iq (V, A, A); got an empty file")
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: list[dict[str, str]] = []
+    lines: list[int] = []
+    try:
+        fields = [f.strip() for f in next(reader)]
+        for k, f in enumerate(fields):
+            if not f:
+                raise InputFileError(f"the header of {name} must name every column; got an "
+                                     f"empty name for column {k + 1}")
+            if f in fields[:k]:
+                raise InputFileError(f"the header of {name} must name each column once; got "
+                                     f"{f!r} twice")
         missing = [c for c in ("vd", "id", "iq") if c not in fields]
         if missing:
             raise InputFileError(
-                f"{path.name}: missing column(s) {', '.join(missing)}; "
-                f"expected columns vd,id,iq (V, A, A), got {','.join(fields) or 'none'}"
-            )
-        rows = list(reader)
-    if not rows:
-        raise InputFileError(f"{path.name}: no operating points (only a header)")
-    ops = np.empty((len(rows), 3))
-    for r, row in enumerate(rows):
-        for c, name in enumerate(("vd", "id", "iq")):
-            raw = (row.get(name) or "").strip()
-            try:
-                ops[r, c] = float(raw)
-            except ValueError:
+                f"the header of {name} must have the columns vd,id,iq (V, A, A); got "
+                f"{','.join(fields)} (missing column(s) {', '.join(missing)})")
+        for values in reader:
+            if not values:  # a blank line
+                continue
+            if len(values) != len(fields):
                 raise InputFileError(
-                    f"{path.name}: row {r + 2} column {name} must be a number; got {raw!r}"
-                ) from None
-    try:
-        as_operating_points(ops)
-    except CisoptError as exc:
-        # Re-raise with the file name and the 1-based CSV line number.
-        msg = str(exc)
-        if "(row " in msg:
-            k = int(msg.split("(row ")[1].split(")")[0])
-            msg = msg.replace(f"(row {k})", f"(line {k + 2} of {path.name})")
-        raise InputFileError(msg) from None
+                    f"line {reader.line_num} of {name} must have {len(fields)} fields "
+                    f"({','.join(fields)}); got {len(values)}")
+            rows.append(dict(zip(fields, values, strict=True)))
+            lines.append(reader.line_num)
+    except csv.Error as exc:
+        raise InputFileError(f"{name} must be a valid CSV; got {exc} (line "
+                             f"{reader.line_num})") from None
+    if not rows:
+        raise InputFileError(f"{name} must have at least one operating point after its header; "
+                             "got none (no operating points, only a header)")
+    ops = np.empty((len(rows), 3))
+    for r, (row, line) in enumerate(zip(rows, lines, strict=True)):
+        where = f"line {line} of {name}"
+        for c, col in enumerate(("vd", "id", "iq")):
+            raw = row[col]
+            try:
+                value = parse_float(col, raw)
+            except InvalidParameterError:
+                raise InputFileError(f"{col} must be a number ({where}); got {raw!r}") from None
+            try:
+                ops[r, c] = _check_point_value(col, value, where=where)
+            except InvalidParameterError as exc:
+                raise InputFileError(str(exc)) from None
     return rows, fields, ops
 
 
@@ -140,8 +279,16 @@ def _write_csv(path: Path | None, fields: list[str], rows: list[dict[str, Any]])
 
 
 def _fmt(x: Any) -> str:
+    """Six significant digits: the human-readable print of a single point."""
     if isinstance(x, (float, np.floating)):
         return f"{float(x):.6g}"
+    return str(x)
+
+
+def _exact(x: Any) -> str:
+    """The shortest text that reads back as the identical float64 (files and JSON)."""
+    if isinstance(x, (float, np.floating)):
+        return repr(float(x))
     return str(x)
 
 
@@ -174,6 +321,11 @@ def _load_region(args: argparse.Namespace, params):
     return StabilityRegion.load(path, params)
 
 
+def _check_model(args: argparse.Namespace) -> None:
+    if getattr(args, "model", None) is not None:
+        input_file("--model", args.model)
+
+
 def _label(ops, args, params):
     import inspect
 
@@ -183,8 +335,10 @@ def _label(ops, args, params):
     takes = set(inspect.signature(LABEL_METHODS[args.method]).parameters)
     if "region" not in takes:
         if args.model is not None or args.tau is not None:
-            raise InputFileError(f"--model and --tau apply to label methods that take a "
-                                 f"region (dnn2); {args.method!r} does not")
+            opt = " and ".join(o for o, v in (("--model", args.model), ("--tau", args.tau))
+                               if v is not None)
+            raise InvalidParameterError(f"{opt} must come with a label method that takes a "
+                                        f"region (dnn2); got --method {args.method}")
         return label(ops, args.method, params)
     options = {"region": _load_region(args, params)}
     if args.tau is not None:
@@ -192,21 +346,44 @@ def _label(ops, args, params):
     return label(ops, args.method, params, **options)
 
 
+def _check_points_args(args: argparse.Namespace) -> None:
+    """``--input`` or all of ``--vd/--id/--iq``; ``--output`` only with ``--input``."""
+    single = {"--vd": args.vd, "--id": args.id, "--iq": args.iq}
+    if args.input is None:
+        missing = [k for k, v in single.items() if v is None]
+        if missing:
+            raise InvalidParameterError(
+                f"--input CSV or all of --vd, --id and --iq must be given; got neither "
+                f"(missing {', '.join(missing)})")
+        if args.output is not None:
+            raise InvalidParameterError(
+                f"--output must come with --input (a single point is printed); got "
+                f"{args.output!r} without --input")
+        return
+    given = [k for k, v in single.items() if v is not None]
+    if given:
+        raise InvalidParameterError(f"--input must come alone, without --vd/--id/--iq; got "
+                                    f"--input with {', '.join(given)}")
+    input_file("--input", args.input)
+    if args.output is not None:
+        output_file("--output", args.output, sidecar=True)
+
+
 def _points_from_args(args: argparse.Namespace):
     """``(rows, fields, ops)`` from ``--input`` or ``(None, None, ops)`` from --vd/--id/--iq."""
-    single = [args.vd, args.id, args.iq]
     if args.input is None:
-        if any(v is None for v in single):
-            raise InputFileError("give either --input CSV or all of --vd, --id and --iq")
-        return None, None, np.array([single], dtype=float)
-    if any(v is not None for v in single):
-        raise InputFileError("--input cannot be combined with --vd/--id/--iq")
+        return None, None, np.array([[args.vd, args.id, args.iq]], dtype=float)
     return read_operating_points(args.input)
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest, write_sidecar
 
+    _check_points_args(args)
+    if args.json and args.input is not None:
+        raise InvalidParameterError("--json must come with a single point (--vd/--id/--iq); "
+                                    "got --json with --input")
+    _check_model(args)
     params = _params(args)
     rows, fields, ops = _points_from_args(args)
     if rows is None:
@@ -214,7 +391,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
         res = _label(ops, args, params)
         cols = res.columns()
         if args.json:
-            print(json.dumps({k: _fmt(v[0]) for k, v in cols.items()}))
+            print(json.dumps({k: _exact(v[0]) for k, v in cols.items()}))
         else:
             state = "stable" if res.stable[0] else "UNSTABLE"
             extra = ", ".join(
@@ -235,7 +412,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
     out_fields = fields + [k for k in new if k not in fields]
     for r, row in enumerate(rows):
         for k in new:
-            row[k] = _fmt(cols[k][r])
+            row[k] = _exact(cols[k][r])
     out = Path(args.output) if args.output else None
     _write_csv(out, out_fields, rows)
     if out is not None:
@@ -254,12 +431,36 @@ def _cmd_label(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_grid(grid) -> None:
+    """Refuse a scan grid outside :data:`POINT_RANGES`, at 0 Hz, or too large to run."""
+    cells = 1.0
+    for axis in ("vd", "id", "iq", "fp"):
+        r = getattr(grid, axis)
+        got = f"{r.start:g}:{r.stop:g}:{r.step:g}"
+        if axis == "fp":
+            lo, strict, hi, unit = 0.0, True, 1e6, "Hz"
+        else:
+            lo, strict, hi, unit = POINT_RANGES[axis]
+        if not ((r.start > lo if strict else r.start >= lo) and r.stop <= hi):
+            raise InvalidParameterError(
+                f"--{axis} must be START:STOP:STEP with START {'>' if strict else '>='} {lo:g} "
+                f"and STOP <= {hi:g} ({unit}); got {got}")
+        cells *= math.floor((r.stop - r.start) / r.step + 1e-9) + 1
+    if not cells <= MAX_SCAN_CELLS:
+        raise InvalidParameterError(
+            f"the scan grid (--grid, --vd, --id, --iq, --fp) must have at most "
+            f"{MAX_SCAN_CELLS} operating points x frequencies; got {cells:.4g}")
+
+
 def _cmd_scan(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest
     from cisopt.model import get_grid, run_scan, save_scan, scan_config
 
+    output_file("--output", args.output, suffixes=(".npz", ".csv"),
+                sidecar=Path(args.output).suffix.lower() == ".csv")
     params = _params(args)
     grid = get_grid(args.grid).with_axes(vd=args.vd, id=args.id, iq=args.iq, fp=args.fp)
+    _check_grid(grid)
     ops = grid.operating_points()
     f = grid.frequencies()
     print(f"scan: {ops.shape[0]} operating points x {f.size} frequencies "
@@ -284,6 +485,9 @@ def _cmd_train_region(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest
     from cisopt.region import RegionTrainConfig, train_region
 
+    out = output_file("--output", args.output)
+    if args.config:
+        input_file("--config", args.config)
     params = _params(args)
     cfg = RegionTrainConfig.from_toml(args.config) if args.config else RegionTrainConfig()
     if args.seed is not None:
@@ -298,7 +502,6 @@ def _cmd_train_region(args: argparse.Namespace) -> int:
     )
     region.metadata["manifest"] = build_manifest(kind="region", config=cfg.to_dict(),
                                                  seed=cfg.seed)
-    out = Path(args.output)
     region.save(out)
     _print_region_metrics(region)
     print(f"wrote {out} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -313,6 +516,17 @@ def _print_region_metrics(region) -> None:
 
 
 def _cmd_region(args: argparse.Namespace) -> int:
+    _check_model(args)
+    if args.plot:
+        _image_file("--plot", args.plot)
+    if args.roc:
+        _image_file("--roc", args.roc)
+    if args.scan:
+        input_file("--scan", args.scan)
+    if not args.plot and (args.scan or args.projections is not None):
+        opt = "--scan" if args.scan else "--projections"
+        raise InvalidParameterError(f"{opt} must come with --plot (it draws on the slices); "
+                                    f"got {opt} without --plot")
     params = _params(args)
     region = _load_region(args, params)
     _print_region_metrics(region)
@@ -343,31 +557,37 @@ def _cmd_project(args: argparse.Namespace) -> int:
     from cisopt.manifest import build_manifest, write_sidecar
     from cisopt.projection import Status, make_projector
 
+    _check_points_args(args)
+    _check_model(args)
     params = _params(args)
+    rows_in, _, ops = _points_from_args(args)
     region = _load_region(args, params)
     proj = make_projector(args.method, region=region, tau=args.tau)
-    rows_in, _, ops = _points_from_args(args)
-    out_rows = []
+    results = []
     for k in range(ops.shape[0]):
         t0 = time.perf_counter()
         r = proj.project_currents(ops[k : k + 1])
-        dt = time.perf_counter() - t0
+        results.append((r, time.perf_counter() - t0))
+    if rows_in is None:
+        r, dt = results[0]
+        vd, id_raw, iq_raw = ops[0]
+        reason = r.reason[0]
+        print(f"{args.method}: ({_fmt(id_raw)}, {_fmt(iq_raw)}) A -> ({_fmt(r.op[0, 1])}, "
+              f"{_fmt(r.op[0, 2])}) A at vd={_fmt(vd)} V: {Status(r.status[0]).name.lower()}, "
+              f"moved {_fmt(r.distance[0])} A, {int(r.evals[0])} evaluations, "
+              f"{dt * 1e6:.1f} us" + (f" ({reason})" if reason else ""))
+        return 0
+    out_rows = []
+    for k, (r, dt) in enumerate(results):
         out_rows.append({
-            "vd": _fmt(ops[k, 0]), "id_raw": _fmt(ops[k, 1]), "iq_raw": _fmt(ops[k, 2]),
-            "id": _fmt(r.op[0, 1]), "iq": _fmt(r.op[0, 2]),
-            "status": Status(r.status[0]).name.lower(), "distance": _fmt(r.distance[0]),
+            "vd": _exact(ops[k, 0]), "id_raw": _exact(ops[k, 1]), "iq_raw": _exact(ops[k, 2]),
+            "id": _exact(r.op[0, 1]), "iq": _exact(r.op[0, 2]),
+            "status": Status(r.status[0]).name.lower(), "distance": _exact(r.distance[0]),
             "evals": str(int(r.evals[0])), "time_us": f"{dt * 1e6:.1f}",
             "reason": r.reason[0],
         })
     fields = ["vd", "id_raw", "iq_raw", "id", "iq", "status", "distance", "evals", "time_us",
               "reason"]
-    if rows_in is None:
-        row = out_rows[0]
-        print(f"{args.method}: ({row['id_raw']}, {row['iq_raw']}) A -> ({row['id']}, {row['iq']}) "
-              f"A at vd={row['vd']} V: {row['status']}, moved {row['distance']} A, "
-              f"{row['evals']} evaluations, {row['time_us']} us"
-              + (f" ({row['reason']})" if row["reason"] else ""))
-        return 0
     out = Path(args.output) if args.output else None
     _write_csv(out, fields, out_rows)
     if out is not None:
@@ -382,6 +602,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from cisopt.model import OperatingLimits
     from cisopt.projection import bench_projection, format_table, rows_to_dicts
 
+    out = output_file("--output", args.output, sidecar=True) if args.output else None
+    _check_model(args)
     params = _params(args)
     region = _load_region(args, params)
     t0 = time.perf_counter()
@@ -394,8 +616,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
           f"{lim.v_max:g}] V, seed "
           f"{args.seed}; the oracle on the first {min(args.n, args.oracle_n)}; "
           f"{time.perf_counter() - t0:.1f} s")
-    if args.output:
-        out = Path(args.output)
+    if out is not None:
         out.write_text(json.dumps(rows_to_dicts(rows), indent=2) + "\n")
         write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
             "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
@@ -403,13 +624,24 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+#: AgentConfig fields and the train-agent options that set them.
+_AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--seed",
+                  "gamma": "--gamma", "noise_sigma0": "--noise",
+                  "learning_rate": "--learning-rate", "region_penalty": "--region-penalty",
+                  "system": "--system", "region": "--model", "p_only": "--p-only"}
+
+
 def _cmd_train_agent(args: argparse.Namespace) -> int:
+    output_dir("--output", args.output)
+    _check_model(args)
     from cisopt.agents import AgentConfig, train_agent
 
-    cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
-                      p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
-                      learning_rate=args.learning_rate, region_penalty=args.region_penalty,
-                      system=args.system, region=args.model)
+    with _as_options(_AGENT_OPTIONS):
+        cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
+                          p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
+                          learning_rate=args.learning_rate,
+                          region_penalty=args.region_penalty, system=args.system,
+                          region=args.model)
     t0 = time.perf_counter()
     _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
@@ -423,16 +655,27 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
     return 0
 
 
+#: CompareConfig fields and the compare options that set them.
+_COMPARE_OPTIONS = {"controllers": "--controllers", "episodes": "--episodes", "seed": "--seed",
+                    "backend": "--backend", "address": "--address", "n_jobs": "--jobs",
+                    "system": "--system", "region": "--model"}
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from cisopt.benchmark import QUICK, CompareConfig, compare, with_overrides
 
+    output_dir("--output", args.output)
+    if args.config:
+        input_file("--config", args.config)
+    _check_model(args)
     base = CompareConfig.from_toml(args.config) if args.config else CompareConfig()
     if args.quick:
         base = with_overrides(base, **QUICK)
-    cfg = with_overrides(
-        base, controllers=tuple(args.controllers) if args.controllers else None,
-        episodes=args.episodes, seed=args.seed, backend=args.backend, address=args.address,
-        n_jobs=args.jobs, system=args.system, region=args.model)
+    with _as_options(_COMPARE_OPTIONS):
+        cfg = with_overrides(
+            base, controllers=tuple(args.controllers) if args.controllers else None,
+            episodes=args.episodes, seed=args.seed, backend=args.backend,
+            address=args.address, n_jobs=args.jobs, system=args.system, region=args.model)
     if args.no_figures:
         cfg = with_overrides(cfg, figures=False)
     print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
@@ -450,16 +693,30 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _growth_text(rate: float, seconds: float) -> str:
+    """The fitted growth rate, or why there is none."""
+    if math.isfinite(rate):
+        return f"fitted growth rate {rate:+.4f} 1/s over {seconds:g} s"
+    if math.isnan(rate):
+        return (f"no growth rate fitted over {seconds:g} s (the run is too short: the fit "
+                "needs two 50 ms envelope windows in its second half, --seconds 0.2 or more)")
+    return (f"no growth rate fitted over {seconds:g} s (the current deviation vanished: "
+            "nothing to fit)")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    if args.plot:
+        _image_file("--plot", args.plot)
     from cisopt.model import eigen_stability, simulate
     from cisopt.model.plot import plot_simulation
 
     params = _params(args)
     op = (args.vd, args.id, args.iq)
-    res = simulate(op, args.seconds, params, kick=args.kick, angle_kick=args.angle_kick)
+    with _as_options({"seconds": "--seconds", "kick": "--kick", "angle_kick": "--angle-kick"}):
+        res = simulate(op, args.seconds, params, kick=args.kick, angle_kick=args.angle_kick)
     eig = eigen_stability([op], params)
-    print(f"(vd, id, iq) = ({args.vd:g} V, {args.id:g} A, {args.iq:g} A): fitted growth rate "
-          f"{res.growth_rate:+.4f} 1/s over {args.seconds:g} s; rightmost eigenvalue real part "
+    print(f"(vd, id, iq) = ({args.vd:g} V, {args.id:g} A, {args.iq:g} A): "
+          f"{_growth_text(res.growth_rate, args.seconds)}; rightmost eigenvalue real part "
           f"{-eig.margin[0]:+.4f} 1/s ({eig.critical_hz[0]:.2f} Hz) -> "
           f"{'STABLE' if eig.stable[0] else 'UNSTABLE'}; peak modulation "
           f"{res.modulation_peak:.2f} of Vdc/sqrt(3)"
@@ -491,8 +748,8 @@ def _parser_compare(sub) -> None:
     p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), metavar="NAME",
                    help=f"controllers to run, of: {', '.join(CONTROLLERS)} (default: the "
                    f"{len(DEFAULT_CONTROLLERS)} built-ins)")
-    p.add_argument("--episodes", type=int, help="evaluation episodes (default 20)")
-    p.add_argument("--seed", type=int, help="seed of episode 0 (default 1000)")
+    p.add_argument("--episodes", type=_INT, help="evaluation episodes (default 20)")
+    p.add_argument("--seed", type=_INT, help="seed of episode 0 (default 1000)")
     p.add_argument("--output", default="compare-results",
                    help="output folder (default ./compare-results)")
     p.add_argument("--config", help="TOML file with a [compare] table (CompareConfig fields)")
@@ -513,10 +770,11 @@ def _parser_simulate(sub) -> None:
         "eigenvalue; --plot draws the three-phase PCC voltage and converter current.",
     )
     _add_point_options(p, required=True, what="of the operating point")
-    p.add_argument("--seconds", type=float, default=2.0, help="simulated time (s, default 2)")
-    p.add_argument("--kick", type=float, default=0.0,
+    p.add_argument("--seconds", type=_REAL, default=2.0,
+                   help="simulated time (s, in (0, 60], default 2)")
+    p.add_argument("--kick", type=_REAL, default=0.0,
                    help="initial d-axis current kick (A, default 0)")
-    p.add_argument("--angle-kick", type=float, default=0.05,
+    p.add_argument("--angle-kick", type=_REAL, default=0.05,
                    help="initial PLL angle kick, a grid phase jump (rad, default 0.05)")
     p.add_argument("--plot", help="PNG file for the waveforms")
     _add_param_option(p)
@@ -541,7 +799,8 @@ def _parser_label(sub) -> None:
                    help="label method (default: eigen, the ground truth); dnn2 uses the "
                    "learned region")
     _add_model_option(p, " for --method dnn2")
-    p.add_argument("--tau", type=float, help="threshold for --method dnn2 (default: the model's)")
+    p.add_argument("--tau", type=_TAU, help="threshold for --method dnn2, in (0, 1) (default: "
+                   "the model's)")
     p.add_argument("--json", action="store_true", help="print a single point's result as JSON")
     _add_param_option(p)
     p.set_defaults(func=_cmd_label)
@@ -582,7 +841,8 @@ def _parser_train_region(sub) -> None:
         "classifier), calibrate tau, evaluate against eigenvalue truth, save one file.",
     )
     p.add_argument("--config", help="TOML file with RegionTrainConfig keys")
-    p.add_argument("--seed", type=int, help="seed of every random draw (overrides the config)")
+    p.add_argument("--seed", type=_SEED,
+                   help="seed of every random draw (overrides the config)")
     p.add_argument("--output", default="region.npz", help="output model file (default region.npz)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_train_region)
@@ -600,8 +860,13 @@ def _parser_region(sub) -> None:
     )
     _add_model_option(p)
     p.add_argument("--plot", help="PNG file for the (id, iq) slices")
-    p.add_argument("--vd", type=float, nargs="+", default=list(PAPER_SLICES),
-                   help="slice voltages (V; default: the paper's four)")
+    from cisopt.model import OperatingLimits
+
+    lim = OperatingLimits()
+    p.add_argument("--vd", type=_real_in(lim.v_min, lim.v_max, unit="V"), nargs="+",
+                   default=list(PAPER_SLICES),
+                   help=f"slice voltages (V, in [{lim.v_min:g}, {lim.v_max:g}]; default: the "
+                   "paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")
     from cisopt.projection import PROJECTORS, SLICE_METHODS
@@ -628,7 +893,8 @@ def _parser_project(sub) -> None:
     _add_point_options(p, what="of one point", measured=True)
     p.add_argument("--input", help="CSV with columns vd,id,iq")
     p.add_argument("--output", help="output CSV (default: stdout)")
-    p.add_argument("--tau", type=float, help="threshold of S_tau (default: the model's)")
+    p.add_argument("--tau", type=_TAU, help="threshold of S_tau, in (0, 1) (default: the "
+                   "model's)")
     _add_model_option(p)
     _add_param_option(p)
     p.set_defaults(func=_cmd_project)
@@ -650,20 +916,20 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--projector", default="bisection", choices=list(PROJECTORS),
                    help="projector of the safety filter it trains behind (default bisection; "
                    "limits: the paper's Case 1; none: unfiltered)")
-    p.add_argument("--steps", type=int, default=20_000,
+    p.add_argument("--steps", type=_INT, default=20_000,
                    help="environment steps (default 20000; the shipped agents: 40000)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=_INT, default=0,
                    help="seed of the environment, the networks and the noise (default 0)")
     p.add_argument("--output", default="agent", help="output folder (default ./agent)")
     p.add_argument("--p-only", action="store_true", help="act on P only (Q = 0)")
-    p.add_argument("--gamma", type=float, default=0.99, help="discount (Table II: 0.99)")
-    p.add_argument("--noise", type=float, default=0.9,
+    p.add_argument("--gamma", type=_REAL, default=0.99, help="discount (Table II: 0.99)")
+    p.add_argument("--noise", type=_REAL, default=0.9,
                    help="initial exploration-noise std (default 0.9, the paper's)")
-    p.add_argument("--learning-rate", type=float, default=1e-4,
+    p.add_argument("--learning-rate", type=_REAL, default=1e-4,
                    help="Adam learning rate (Table II: 1e-4)")
     _add_system_option(p)
     _add_model_option(p)
-    p.add_argument("--region-penalty", type=float, default=0.0,
+    p.add_argument("--region-penalty", type=_REAL, default=0.0,
                    help="weight of the region-aware actor-loss term (default 0: the paper's "
                    "loss; the shipped agents: 1)")
     p.set_defaults(func=_cmd_train_agent)
@@ -683,13 +949,14 @@ def _parser_bench(sub) -> None:
         "S_tau ∩ A_op, share truly stable, distance ratio to the exact projection, latency, "
         "DNN2 evaluations, fallbacks.",
     )
-    b.add_argument("--n", type=int, default=10_000, help="tentative actions (default 10000)")
-    b.add_argument("--seed", type=int, default=0,
+    b.add_argument("--n", type=_int_in(1, MAX_BENCH_N), default=10_000,
+                   help="tentative actions (default 10000)")
+    b.add_argument("--seed", type=_SEED, default=0,
                    help="seed of the tentative actions and measured voltages (default 0)")
     b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=list(PROJECTORS),
                    metavar="METHOD",
                    help=f"projectors to run, of: {', '.join(PROJECTORS)} (default: all)")
-    b.add_argument("--oracle-n", type=int, default=200,
+    b.add_argument("--oracle-n", type=_int_in(1, MAX_BENCH_N), default=200,
                    help="actions for the slow oracle (default 200)")
     b.add_argument("--multistart", action="store_true",
                    help="add nlp and qp rows with a second start from the bisection answer")
@@ -703,7 +970,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``cisopt`` (one subparser per verb; choices from the registries)."""
     from cisopt import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="cisopt",
         description="Converter-grid interaction stability: model, labels, scans, regions, "
         "projections, agents and the benchmark.",
@@ -719,18 +986,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cisopt`` command."""
+    """Entry point of the ``cisopt`` command.
+
+    Bad input (an option, a file, a configuration field) exits with status 2
+    and one line on stderr, ``cisopt VERB: error: <field> must be ...; got ...``,
+    before anything is computed or written.
+    """
     try:
         parser = build_parser()  # reads the registries: a broken plug-in is reported here
     except CisoptError as exc:
-        print(f"cisopt: error: {exc}", file=sys.stderr)
+        print(f"cisopt: error: {_one_line(exc)}", file=sys.stderr)
         return 2
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        if exc.code == 2:  # a usage error, already reported in one line by _Parser
+            return 2
+        raise
+    verb = " ".join(v for v in (args.command, getattr(args, "bench", None)) if v)
     try:
         return int(args.func(args))
     except CisoptError as exc:
-        print(f"cisopt {args.command}: error: {exc}", file=sys.stderr)
+        print(f"cisopt {verb}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the file system failed after the checks (disk full, ...)
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"cisopt {verb}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -70,9 +70,9 @@ def test_label_param_override_changes_the_answer(capsys):
     "text,needle",
     [
         ("vd,id\n150,1\n", "missing column(s) iq"),
-        ("vd,id,iq\n150,1,2\n0,1,2\n", "vd must be a finite float > 0 V (line 3"),
-        ("vd,id,iq\n150,nan,2\n", "id must be a finite number (line 2"),
-        ("vd,id,iq\n150,1,abc\n", "row 2 column iq must be a number; got 'abc'"),
+        ("vd,id,iq\n150,1,2\n0,1,2\n", "vd must be a finite number > 0 and <= 1e+06 (V) (line 3"),
+        ("vd,id,iq\n150,nan,2\n", "id must be a finite number >= -1e+06 and <= 1e+06 (A) (line 2"),
+        ("vd,id,iq\n150,1,abc\n", "iq must be a number (line 2 of bad.csv); got 'abc'"),
         ("vd,id,iq\n", "no operating points"),
     ],
 )
@@ -91,12 +91,12 @@ def test_label_missing_file_and_unknown_param(tmp_path, capsys):
     assert main(["label", "--vd", "150", "--id", "1", "--iq", "1", "--param", "Lgg=1"]) == 2
     assert "did you mean 'Lg'" in capsys.readouterr().err
     assert main(["label", "--vd", "-150", "--id", "1", "--iq", "1"]) == 2
-    assert "vd must be a finite float > 0 V" in capsys.readouterr().err
+    assert "--vd must be a finite number > 0 and <= 1e+06 (V)" in capsys.readouterr().err
 
 
 def test_label_nonfinite_single_point(capsys):
     assert main(["label", "--vd", "150", "--id", "nan", "--iq", "1"]) == 2
-    assert "id must be a finite number" in capsys.readouterr().err
+    assert "--id must be a finite number" in capsys.readouterr().err
 
 
 def test_scan_small_grid_npz_and_csv(tmp_path):
@@ -201,7 +201,7 @@ def test_project_single_and_csv(tmp_path, capsys):
     # a vd that is not a measurement at all is bad input
     assert main(["project", "--method", "bisection", "--vd", "nan", "--id", "1",
                  "--iq", "1"]) == 2
-    assert "vd must be a finite float > 0 V" in capsys.readouterr().err
+    assert "--vd must be a finite number > 0" in capsys.readouterr().err
 
 
 def test_bench_projection_small(tmp_path, capsys):

@@ -248,3 +248,48 @@ def test_bad_actions_are_refused_by_name(action):
     env.reset(seed=0)
     with pytest.raises(InvalidOperatingPointError, match="action"):
         env.step(action)
+
+
+# ------------------------------------------------------- outputs read back from a file
+def _ops_csv(path, n=40, seed=11):
+    rng = np.random.default_rng(seed)
+    vd = rng.uniform(100.0, 200.0, n)
+    i = rng.uniform(-1.0, 1.0, (n, 2)) * 3000.0 / vd[:, None]
+    with open(path, "w") as fh:
+        fh.write("vd,id,iq\n")
+        for v, (a, b) in zip(vd, i, strict=True):
+            fh.write(f"{v!r},{a!r},{b!r}\n")
+
+
+@pytest.mark.parametrize("system", ["paper", "dc-link", "pq", "pq-lcl", "lcl"])
+@pytest.mark.parametrize("method", ["bisection", "nlp", "qp", "limits"])
+def test_projected_points_read_back_inside(method, system, tmp_path):
+    import csv
+
+    from cisopt.cli import main
+
+    src, out, lab = tmp_path / "ops.csv", tmp_path / "proj.csv", tmp_path / "lab.csv"
+    _ops_csv(src)
+    assert main(["project", "--method", method, "--system", system, "--input", str(src),
+                 "--output", str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert {r["status"] for r in rows} <= {"unchanged", "projected", "fallback"}
+    # the file holds the projector's own numbers, to the bit
+    ops = np.array([[float(r["vd"]), float(r["id"]), float(r["iq"])] for r in rows])
+    p = make_projector(method, region=load_default_region(system_params(system)))
+    res = p.project_currents(np.array([[float(r["vd"]), float(r["id_raw"]), float(r["iq_raw"])]
+                                       for r in rows]))
+    assert np.array_equal(ops, res.op)
+    # the current limit holds as read back, and after a float32 round trip
+    assert np.all(np.hypot(ops[:, 1], ops[:, 2]) <= p.limits.i_max)
+    i32 = ops[:, 1:].astype(np.float32).astype(float)
+    assert np.all(np.hypot(*i32.T) <= p.limits.i_max)
+    if method == "limits":
+        return
+    assert main(["label", "--method", "dnn2", "--system", system, "--input", str(out),
+                 "--output", str(lab)]) == 0
+    labelled = list(csv.DictReader(lab.open()))
+    assert all(r["stable"] == "1" for r in labelled), [r for r in labelled if r["stable"] != "1"]
+    # and still inside S_tau after rounding the currents to float32
+    ops32 = np.column_stack([ops[:, 0], i32])
+    assert p.region.is_safe(ops32).all()

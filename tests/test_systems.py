@@ -132,7 +132,7 @@ def test_lcl_network_impedance_from_phasors():
 def test_time_domain_impedance_matches_analytic(name):
     p = system_params(name)
     op = (151.5, 10.0, -5.0)
-    f = [5.0, 45.0, 300.0]
+    f = [10.0, 45.0, 300.0]  # integer multiples >= 2 of 1/window = 5 Hz
     td = impedance_time_domain(op, f, p, settle=3.0, window=0.2)
     Za = impedance_analytic([op], f, p)[0]
     assert np.abs(td.Z - Za).max() < 0.03 * np.abs(Za).max()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -22,14 +23,24 @@ from cisopt.agents.safe_td3 import (
     SafeTD3,
     SoftUpdateSchedule,
 )
+from cisopt.errors import InvalidParameterError
 from cisopt.projection import PROJECTORS, Status
+from cisopt.validate import boolean, choice, finite_in_range, integer_in_range, show, string
 
 __all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "EpisodeLogger"]
+
+#: Largest exploration-noise std (the actions are scaled to [-1, 1]).
+_MAX_NOISE = 10.0
 
 
 @dataclass(frozen=True)
 class AgentConfig:
     """Safe-TD3 training configuration (defaults: the paper's Table II where it gives one).
+
+    Every field is checked on construction: a wrong type or a value out of
+    its range raises :class:`~cisopt.errors.InvalidParameterError` naming the
+    field and the range (``steps`` >= 1, ``gamma`` in [0, 1], ``learning_rate``
+    in (0, 1], noise stds in [0, 10] with ``noise_sigma0 >= noise_sigma_min``, ...).
 
     Attributes:
         projector: Registered projector name (``"none"`` trains unfiltered;
@@ -66,6 +77,36 @@ class AgentConfig:
     region_penalty: float = 0.0
     system: str = "paper"
     region: str | None = None
+
+    def __post_init__(self) -> None:
+        """Refuse a field of the wrong type or out of its range, by name (before any work)."""
+        from cisopt.model import SYSTEMS
+
+        set_ = object.__setattr__
+        set_(self, "projector", choice("projector", self.projector, PROJECTORS,
+                                       ignore_case=True))
+        integer_in_range("steps", self.steps, 1, 10**9)
+        integer_in_range("seed", self.seed, 0, 2**32 - 1)
+        hidden = self.hidden
+        if not (isinstance(hidden, (tuple, list)) and 1 <= len(hidden) <= 16):
+            raise InvalidParameterError(
+                f"hidden must be a list of 1 to 16 layer widths; got {show(hidden)}")
+        for width in hidden:
+            integer_in_range("hidden", width, 1, 65_536)
+        set_(self, "hidden", tuple(int(w) for w in hidden))
+        integer_in_range("learning_starts", self.learning_starts, 0, 10**9)
+        finite_in_range("tau", self.tau, 0.0, 1.0, lo_open=True)
+        finite_in_range("per_alpha", self.per_alpha, 0.0, 1.0)
+        finite_in_range("noise_sigma_min", self.noise_sigma_min, 0.0, _MAX_NOISE)
+        finite_in_range("noise_sigma0", self.noise_sigma0, self.noise_sigma_min, _MAX_NOISE)
+        boolean("p_only", self.p_only)
+        finite_in_range("gamma", self.gamma, 0.0, 1.0)
+        finite_in_range("learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
+        finite_in_range("region_penalty", self.region_penalty, 0.0, 1e6)
+        set_(self, "system", choice("system", self.system, SYSTEMS, ignore_case=True))
+        if isinstance(self.region, os.PathLike):
+            set_(self, "region", os.fspath(self.region))
+        string("region", self.region, optional=True, what="a region model file path")
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import math
+import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,15 @@ from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.model import SYSTEMS, VSCParams, system_params
 from cisopt.parallel import BACKENDS
 from cisopt.region import StabilityRegion, load_default_region
+from cisopt.validate import (
+    boolean,
+    choice,
+    finite_in_range,
+    integer_in_range,
+    n_jobs,
+    show,
+    string,
+)
 
 __all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "QUICK", "with_overrides", "system_and_region"]
 
@@ -66,36 +76,53 @@ class CompareConfig:
     region: str | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "controllers", tuple(self.controllers))
-        if not self.controllers:
-            raise InvalidParameterError("controllers must name at least one controller")
-        for name in self.controllers:
-            CONTROLLERS.get_or_raise(name, "controllers")
+        """Refuse a field of the wrong type or out of its range, by name (before any work)."""
+        set_ = object.__setattr__
+        controllers = self.controllers
+        if isinstance(controllers, str) or not isinstance(controllers, (tuple, list)):
+            raise InvalidParameterError(
+                f"controllers must be a list of controller names; got {show(controllers)}")
+        if not controllers:
+            raise InvalidParameterError("controllers must name at least one controller; got "
+                                        "none")
+        set_(self, "controllers", tuple(
+            choice("controllers", name, CONTROLLERS, ignore_case=True) for name in controllers))
         for name, lo, hi in (("episodes", 1, 10_000), ("episode_steps", 1, 10_000),
                              ("mpc_max_iter", 1, 1_000_000)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and lo <= v <= hi):
-                raise InvalidParameterError(f"{name} must be an integer in [{lo}, {hi}]; got {v!r}")
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32 - 10_000):
-            raise InvalidParameterError(f"seed must be an integer in [0, 2**32 - 10000); "
-                                        f"got {self.seed!r}")
-        if not (math.isfinite(self.droop_gain) and self.droop_gain >= 0):
-            raise InvalidParameterError(f"droop_gain must be a finite number >= 0 (W/Hz); "
-                                        f"got {self.droop_gain!r}")
-        if not isinstance(self.n_jobs, int) or self.n_jobs == 0:
-            raise InvalidParameterError(f"n_jobs must be a non-zero integer; got {self.n_jobs!r}")
-        if self.backend not in BACKENDS:
+            integer_in_range(name, getattr(self, name), lo, hi)
+        integer_in_range("seed", self.seed, 0, 2**32 - 1 - 10_000)
+        set_(self, "droop_gain", finite_in_range("droop_gain", self.droop_gain, 0.0, 1e9,
+                                                 unit="W/Hz"))
+        n_jobs("n_jobs", self.n_jobs)
+        choice("backend", self.backend, BACKENDS)
+        string("address", self.address, optional=True, what="a Ray cluster address (a string)")
+        boolean("figures", self.figures)
+        set_(self, "system", choice("system", self.system, SYSTEMS, ignore_case=True))
+        if isinstance(self.region, os.PathLike):
+            set_(self, "region", os.fspath(self.region))
+        string("region", self.region, optional=True, what="a region model file path")
+        agents = self.agents
+        if not isinstance(agents, Mapping):
             raise InvalidParameterError(
-                f"backend must be one of {', '.join(BACKENDS)}; got {self.backend!r}"
-                + did_you_mean(self.backend, BACKENDS))
-        SYSTEMS.get_or_raise(self.system, "system")
-        object.__setattr__(self, "agents", {str(k): str(v) for k, v in dict(self.agents).items()})
-        known = {s.agent for s in CONTROLLERS.values() if s.agent}
-        for k in self.agents:
+                f"agents must be a table of agent name = policy file; got {show(agents)}")
+        known = sorted({s.agent for s in CONTROLLERS.values() if s.agent})
+        out = {}
+        for k, v in agents.items():
             if k not in known:
                 raise InvalidParameterError(
-                    f"agents: unknown agent {k!r}{did_you_mean(k, known)}; allowed: "
-                    f"{', '.join(sorted(known))}")
+                    f"agents must map a known agent ({', '.join(known)}) to a policy file; got "
+                    f"unknown agent {show(k)}{did_you_mean(str(k), known)}")
+            if isinstance(v, os.PathLike):
+                v = os.fspath(v)
+            out[k] = string(f"agents.{k}", v, what="a policy file path")
+        set_(self, "agents", out)
+
+    def check_files(self, where: str = "") -> None:
+        """Refuse an agent policy or region file that does not exist, naming the field."""
+        for k, v in self.agents.items():
+            _existing(f"agents.{k}", v, where)
+        if self.region is not None:
+            _existing("region", self.region, where)
 
     @classmethod
     def quick(cls, **overrides: Any) -> CompareConfig:
@@ -104,28 +131,63 @@ class CompareConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> CompareConfig:
-        """Read ``[compare]`` (or the top level) of a TOML file; unknown keys are refused."""
+        """Read ``[compare]`` (or, without that table, the top level) of a TOML file.
+
+        Refused, by field and file: a missing or invalid file, unknown keys,
+        other top-level keys next to a ``[compare]`` table, a field of the
+        wrong type or out of range, and a policy or region file that does not
+        exist.
+        """
         path = Path(path)
+        where = f"in {path.name}"
         try:
             data = tomllib.loads(path.read_text())
-        except FileNotFoundError as exc:
-            raise InvalidParameterError(f"config file not found: {path}") from exc
+        except FileNotFoundError:
+            raise InvalidParameterError(f"the config file must be an existing TOML file; got "
+                                        f"{str(path)!r} (config file not found)") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InvalidParameterError(f"the config file must be a readable UTF-8 TOML file; "
+                                        f"got {str(path)!r} ({exc})") from None
         except tomllib.TOMLDecodeError as exc:
-            raise InvalidParameterError(f"{path}: not valid TOML: {exc}") from exc
-        data = data.get("compare", data)
+            raise InvalidParameterError(f"{path.name} must be valid TOML; got {exc}") from None
+        if "compare" in data:
+            others = [k for k in data if k != "compare"]
+            if others:
+                raise InvalidParameterError(
+                    f"{others[0]} must be inside the [compare] table ({where}); got a "
+                    f"top-level key next to [compare] (keys: {', '.join(others)})")
+            data = data["compare"]
+            where = f"[compare] {where}"
+            if not isinstance(data, dict):
+                raise InvalidParameterError(
+                    f"compare must be a table of CompareConfig fields ({path.name}); got "
+                    f"{show(data)}")
         names = [f.name for f in fields(cls)]
         for k in data:
             if k not in names:
                 raise InvalidParameterError(
-                    f"{path}: unknown key {k!r}{did_you_mean(k, names)}; allowed: "
-                    f"{', '.join(names)}")
-        return cls(**{**data, **overrides})
+                    f"{k} must be a CompareConfig field, one of {', '.join(names)} ({where}); "
+                    f"got unknown key {k!r}{did_you_mean(k, names)}")
+        try:
+            cfg = cls(**{**data, **overrides})
+            cfg.check_files()
+        except InvalidParameterError as exc:
+            raise InvalidParameterError(f"{exc} ({where})") from None
+        return cfg
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for manifests and worker processes)."""
         d = asdict(self)
         d["controllers"] = list(self.controllers)
         return d
+
+
+def _existing(name: str, path: str, where: str) -> None:
+    p = Path(path)
+    if not p.is_file():
+        why = "a folder" if p.is_dir() else "does not exist"
+        ctx = f" ({where})" if where else ""
+        raise InvalidParameterError(f"{name} must be an existing file{ctx}; got {path!r} ({why})")
 
 
 def with_overrides(config: CompareConfig, **kw: Any) -> CompareConfig:

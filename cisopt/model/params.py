@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.types import FloatArray
+from cisopt.validate import boolean, finite_in_range, integer_in_range, parse_float, parse_int
 
 __all__ = ["VSCParams", "FeedForward", "PLLInput"]
 
@@ -23,6 +24,35 @@ PLLInput = Literal["volts", "per_unit", "normalized"]
 
 _FEEDFORWARD = ("ideal", "filtered", "off")
 _PLL_INPUT = ("volts", "per_unit", "normalized")
+
+#: The physical range of every real-valued field: ``(lower, lower excluded, upper, unit)``.
+#: Generous (a 10 H grid, a 10 MHz controller) but finite, so that an override
+#: such as ``Lg=1e300`` is refused by name instead of overflowing the model.
+_RANGES: dict[str, tuple[float, bool, float, str]] = {
+    "Vdc": (0.0, True, 1e6, "V"),
+    "f_sw": (0.0, True, 1e7, "Hz"),
+    "f_s": (0.0, True, 1e7, "Hz"),
+    "f0": (0.0, True, 1e3, "Hz"),
+    "Lf": (0.0, True, 10.0, "H"),
+    "Lg": (0.0, False, 10.0, "H"),
+    "v_base": (0.0, True, 1e6, "V"),
+    "kp_i": (0.0, False, 1e6, "V/A"),
+    "ki_i": (0.0, False, 1e9, "V/(A s)"),
+    "kp_pll": (0.0, False, 1e6, ""),
+    "ki_pll": (0.0, False, 1e9, ""),
+    "Rf": (0.0, False, 1e6, "Ohm"),
+    "Rg": (0.0, False, 1e6, "Ohm"),
+    "delay_samples": (0.0, False, 100.0, "sampling periods"),
+    "ff_cutoff_hz": (0.0, True, 1e7, "Hz"),
+    "Cdc": (0.0, True, 100.0, "F"),
+    "kp_dc": (0.0, False, 1e6, "A/V"),
+    "ki_dc": (0.0, False, 1e9, "A/(V s)"),
+    "ki_p": (0.0, False, 1e6, "A/(W s)"),
+    "ki_q": (0.0, False, 1e6, "A/(var s)"),
+    "pq_filter_hz": (0.0, True, 1e7, "Hz"),
+    "Cf": (0.0, True, 1.0, "F"),
+    "Rd": (0.0, False, 1e6, "Ohm"),
+}
 
 
 @dataclass(frozen=True)
@@ -134,26 +164,9 @@ class VSCParams:
 
     # ------------------------------------------------------------------ checks
     def __post_init__(self) -> None:
-        positive = (
-            "Vdc", "f_sw", "f_s", "f0", "Lf", "v_base", "ff_cutoff_hz", "Cdc", "pq_filter_hz",
-            "Cf",
-        )
-        nonneg = (
-            "Lg", "kp_i", "ki_i", "kp_pll", "ki_pll", "Rf", "Rg", "delay_samples", "kp_dc",
-            "ki_dc", "ki_p", "ki_q", "Rd",
-        )
-        for name in positive:
-            _check_real(name, getattr(self, name), lower=0.0, strict=True)
-        for name in nonneg:
-            _check_real(name, getattr(self, name), lower=0.0, strict=False)
-        if isinstance(self.pade_order, bool) or not isinstance(self.pade_order, int):
-            raise InvalidParameterError(
-                f"pade_order must be an integer in [0, 4]; got {self.pade_order!r}"
-            )
-        if not 0 <= self.pade_order <= 4:
-            raise InvalidParameterError(
-                f"pade_order must be an integer in [0, 4]; got {self.pade_order}"
-            )
+        for name, (lo, strict, hi, unit) in _RANGES.items():
+            finite_in_range(name, getattr(self, name), lo, hi, lo_open=strict, unit=unit)
+        integer_in_range("pade_order", self.pade_order, 0, 4)
         if self.feedforward not in _FEEDFORWARD:
             raise InvalidParameterError(
                 f"feedforward must be one of {_FEEDFORWARD}; got {self.feedforward!r}"
@@ -165,10 +178,7 @@ class VSCParams:
                 + did_you_mean(str(self.pll_input), _PLL_INPUT)
             )
         for name in ("decoupling", "dc_link", "outer_pq", "lcl"):
-            if not isinstance(getattr(self, name), bool):
-                raise InvalidParameterError(
-                    f"{name} must be true or false; got {getattr(self, name)!r}"
-                )
+            boolean(name, getattr(self, name))
         if self.dc_link and self.outer_pq:
             raise InvalidParameterError(
                 "dc_link and outer_pq both set the d-axis current reference; enable at most one"
@@ -272,15 +282,6 @@ class VSCParams:
         return cls().replace(**dict(data))
 
 
-def _check_real(name: str, value: Any, *, lower: float, strict: bool) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if ok:
-        ok = math.isfinite(value) and (value > lower if strict else value >= lower)
-    if not ok:
-        rng = f"> {lower:g}" if strict else f">= {lower:g}"
-        raise InvalidParameterError(f"{name} must be a finite number {rng}; got {value!r}")
-
-
 def _parse_value(key: str, raw: str, current: Any) -> Any:
     if isinstance(current, bool):
         low = raw.lower()
@@ -290,13 +291,7 @@ def _parse_value(key: str, raw: str, current: Any) -> Any:
             return False
         raise InvalidParameterError(f"{key} must be true or false; got {raw!r}")
     if isinstance(current, int):
-        try:
-            return int(raw)
-        except ValueError:
-            raise InvalidParameterError(f"{key} must be an integer; got {raw!r}") from None
+        return parse_int(key, raw)
     if isinstance(current, float):
-        try:
-            return float(raw)
-        except ValueError:
-            raise InvalidParameterError(f"{key} must be a number; got {raw!r}") from None
+        return parse_float(key, raw)
     return raw

@@ -181,11 +181,11 @@ class QPProjector(PointwiseProjector):
 
 
 def _refine_active_set(x: np.ndarray, i_u: np.ndarray, grad: np.ndarray, g_lo: float,
-                       lo: np.ndarray, hi: np.ndarray, normal: np.ndarray,
+                       low: np.ndarray, high: np.ndarray, normal: np.ndarray,
                        i_lim: float, tol: float = 1e-7) -> np.ndarray:
     """The exact solution of the 2-variable QP on the constraints OSQP found active.
 
-    ``min |x - i_u|^2`` s.t. ``grad . x >= g_lo``, ``lo <= x <= hi``,
+    ``min |x - i_u|^2`` s.t. ``grad . x >= g_lo``, ``low <= x <= high``,
     ``normal . x <= i_lim``. OSQP's ADMM iterate agrees with the optimum only
     to its tolerance, and its last bits vary from run to run; the rows active
     at OSQP's answer (within ``tol``) define an equality-constrained problem
@@ -196,10 +196,10 @@ def _refine_active_set(x: np.ndarray, i_u: np.ndarray, grad: np.ndarray, g_lo: f
     rows = [(grad, g_lo)] if abs(grad @ x - g_lo) <= tol * max(1.0, abs(g_lo)) else []
     for k in range(2):
         e = np.eye(2)[k]
-        if abs(x[k] - lo[k]) <= tol * max(1.0, abs(lo[k])):
-            rows.append((e, lo[k]))
-        elif abs(x[k] - hi[k]) <= tol * max(1.0, abs(hi[k])):
-            rows.append((e, hi[k]))
+        if abs(x[k] - low[k]) <= tol * max(1.0, abs(low[k])):
+            rows.append((e, low[k]))
+        elif abs(x[k] - high[k]) <= tol * max(1.0, abs(high[k])):
+            rows.append((e, high[k]))
     if abs(normal @ x - i_lim) <= tol * max(1.0, i_lim):
         rows.append((normal, i_lim))
     if not rows:
@@ -212,7 +212,7 @@ def _refine_active_set(x: np.ndarray, i_u: np.ndarray, grad: np.ndarray, g_lo: f
         if abs(np.linalg.det(M)) < 1e-12:
             return x
         cand = np.linalg.solve(M, np.array([rows[0][1], rows[1][1]]))
-    feasible = (grad @ cand >= g_lo - tol and np.all(cand >= lo - tol)
-                and np.all(cand <= hi + tol) and normal @ cand <= i_lim + tol)
+    feasible = (grad @ cand >= g_lo - tol and np.all(cand + tol >= low)
+                and np.all(cand <= high + tol) and normal @ cand <= i_lim + tol)
     return cand if feasible and np.hypot(*(cand - x)) <= 1e-6 else x
 
