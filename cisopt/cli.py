@@ -393,7 +393,9 @@ def _cmd_label(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({k: _exact(v[0]) for k, v in cols.items()}))
         else:
-            state = "stable" if res.stable[0] else "UNSTABLE"
+            out_of_domain = "in_domain" in cols and not cols["in_domain"][0]
+            state = ("OUT OF DOMAIN (not admissible: the learned region was not trained "
+                     "there)" if out_of_domain else "stable" if res.stable[0] else "UNSTABLE")
             extra = ", ".join(
                 f"{k} {_fmt(v[0])}" for k, v in cols.items()
                 if k not in ("vd", "id", "iq", "stable", "margin")

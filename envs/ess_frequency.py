@@ -361,8 +361,9 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
             + self._vg_noise[min(t, len(self._vg_noise) - 1)]
         )
 
-    def _margin(self, vd: float, P: float, Q: float) -> float:
-        return float(self.region.margin(operating_point(vd, P, Q)[None])[0])
+    def _margin(self, vd: float, P: float, Q: float, *, extrapolate: bool = False) -> float:
+        return float(self.region.margin(operating_point(vd, P, Q)[None],
+                                        extrapolate=extrapolate)[0])
 
     def _obs(self) -> np.ndarray:
         p = self.params
@@ -373,7 +374,9 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
                 self._df * p.f0,
                 (self._vd - VD_OBS_OFFSET) / VD_OBS_SCALE,
                 self._q / self.limits.q_max,
-                math.tanh(self._margin(self._vd, self._p, self._q) / 5.0),
+                # an observation feature, not a safety statement: the network's value
+                # also where the measured vd lies outside the region's domain
+                math.tanh(self._margin(self._vd, self._p, self._q, extrapolate=True) / 5.0),
             ],
             dtype=np.float32,
         ).clip(-10.0, 10.0)

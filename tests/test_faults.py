@@ -258,7 +258,7 @@ def _ops_csv(path, n=40, seed=11):
     with open(path, "w") as fh:
         fh.write("vd,id,iq\n")
         for v, (a, b) in zip(vd, i, strict=True):
-            fh.write(f"{v!r},{a!r},{b!r}\n")
+            fh.write(f"{float(v)!r},{float(a)!r},{float(b)!r}\n")
 
 
 @pytest.mark.parametrize("system", ["paper", "dc-link", "pq", "pq-lcl", "lcl"])
@@ -293,3 +293,18 @@ def test_projected_points_read_back_inside(method, system, tmp_path):
     # and still inside S_tau after rounding the currents to float32
     ops32 = np.column_stack([ops[:, 0], i32])
     assert p.region.is_safe(ops32).all()
+
+
+@pytest.mark.parametrize("name", ["bisection", "nlp", "qp"])
+def test_out_of_domain_is_not_admissible(name):
+    import copy
+
+    region = copy.copy(load_default_region())
+    region.domain = ((100.0, 150.0), (-20.0, 20.0), (-20.0, 20.0))  # trained on vd <= 150 only
+    p = make_projector(name, region=region)
+    inside = p.project([(150.0 * 2.0, 0.0)], 140.0)
+    outside = p.project([(170.0 * 2.0, 0.0), (170.0 * 18.0, -170.0 * 8.7)], 170.0)
+    assert Status(inside.status[0]) is Status.UNCHANGED
+    # vd = 170 V is in the operating range but not in what DNN2 learned: nothing admissible
+    assert np.all(outside.status == Status.INFEASIBLE) and np.all(outside.action == 0.0)
+    assert not p.admissible(170.0, [[2.0, 0.0]])[0]

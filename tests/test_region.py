@@ -104,10 +104,10 @@ def test_load_errors_name_file_and_expectation(tmp_path):
     meta["schema"] = "cisopt.region/0"
     old = tmp_path / "old.npz"
     np.savez(old, meta=np.array(json.dumps(meta)), **arrays)
-    with pytest.raises(RegionFileError, match="old.npz.*schema 'cisopt.region/0'.*cisopt.region/1"):
+    with pytest.raises(RegionFileError, match="old.npz.*schema 'cisopt.region/0'.*cisopt.region/2"):
         StabilityRegion.load(old)
     # tampered weights
-    meta["schema"] = "cisopt.region/1"
+    meta["schema"] = "cisopt.region/2"
     arrays["W0"] = arrays["W0"] + 1e-3
     tam = tmp_path / "tampered.npz"
     np.savez(tam, meta=np.array(json.dumps(meta)), **arrays)
@@ -216,7 +216,10 @@ def test_pipeline_is_deterministic_for_a_seed():
     a, b = train_region(cfg), train_region(cfg)
     assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])
                for x, y in zip(a.weights, b.weights, strict=True))
-    assert a.tau == b.tau
+    assert a.tau == b.tau  # (their sha256 differ: the metadata records wall-clock timings)
+    assert a.domain == (cfg.vd_range, cfg.id_range, cfg.iq_range)  # the sampling box
+    cfg2 = dataclasses.replace(cfg, vd_range=(120.0, 180.0))
+    assert train_region(cfg2).domain[0] == (120.0, 180.0)
     assert a.metadata["train_data_sha256"] == b.metadata["train_data_sha256"]
 
 
@@ -256,3 +259,27 @@ def test_falsification_raises_tau_until_the_learned_boundary_is_truly_stable():
     assert before > 0.01  # at 0.5 the learned boundary is false-safe in places
     assert tau > 0.5 and report["rounds"][-1]["unstable"] == 0
     assert after < 0.1 * before and after <= 2e-4
+
+
+def test_outside_its_domain_the_learned_set_admits_nothing(shipped):
+    from cisopt.model import label
+
+    assert shipped.domain == ((100.0, 200.0), (-20.0, 20.0), (-20.0, 20.0))
+    ops = np.array([(171.5, 13.1, -6.3), (99.9, 0.0, 0.0), (200.1, 0.0, 0.0),
+                    (171.5, 20.5, 0.0), (171.5, 0.0, -20.5), (100.0, 20.0, -20.0)])
+    inside = [True, False, False, False, False, True]
+    assert shipped.in_domain(ops).tolist() == inside
+    m = shipped.margin(ops)
+    assert np.all(np.isneginf(m[~np.array(inside)])) and np.isfinite(m[inside]).all()
+    assert not shipped.is_safe(ops)[1:5].any()
+    # logit / probability stay the raw network; extrapolate=True gives its margin everywhere
+    raw = shipped.logit(ops) - shipped.logit_tau
+    assert np.array_equal(shipped.margin(ops, extrapolate=True), raw)
+    assert np.array_equal(m[inside], raw[inside])
+    assert np.isneginf(shipped.margin(ops[1:2], validate=False)[0])
+    # the dnn2 label: a status, not a guess
+    res = label(ops, method="dnn2")
+    assert res.extra["in_domain"].tolist() == [int(x) for x in inside]
+    assert res.stable.tolist() == [True, False, False, False, False, res.stable[5]]
+    assert np.isnan(res.margin[1:5]).all() and np.isnan(res.extra["probability"][1:5]).all()
+    assert np.isfinite(res.margin[[0, 5]]).all()

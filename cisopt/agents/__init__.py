@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from cisopt.agents.policy import (
     Policy,
+    PolicyFileError,
     agents_dir,
     load_policy,
     load_shipped_policy,
@@ -36,6 +37,7 @@ __all__ = [
     "LayerNormTD3Policy",
     "PAPER_HYPERPARAMETERS",
     "Policy",
+    "PolicyFileError",
     "PrioritizedReplayBuffer",
     "RegionPenalty",
     "SafeTD3",

@@ -128,14 +128,21 @@ def compare(config: CompareConfig | None = None, *,
     manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
     manifest["wall_time_s"] = wall
     manifest["agents"] = agents
+    _, region = system_and_region(cfg)
+    manifest["region"] = {"path": cfg.get("region") or "shipped", "sha256": region.sha256,
+                          "tau": region.tau, "system": config.system}
     return CompareResult(config, rows, summary, traces, status, wall, manifest)
 
 
 def _agent_policies(config: CompareConfig) -> dict[str, Any]:
     """Load every agent controller's policy once: check it fits, return its provenance.
 
-    Fails before any episode runs if a policy is missing or does not map the
-    environment's 6 observations to (P, Q).
+    Fails before any episode runs if a policy is missing, refused by
+    :func:`~cisopt.agents.load_policy` or does not map the environment's 6
+    observations to (P, Q). The ``sha256`` recorded for each is
+    :attr:`~cisopt.agents.Policy.sha256`, computed from the content as loaded
+    (never a field copied from the file), and ``trained_on`` comes from the
+    hashed training configuration.
     """
     out = {}
     for name in config.controllers:
@@ -150,8 +157,8 @@ def _agent_policies(config: CompareConfig) -> dict[str, Any]:
                 f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
                 f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a "
                 "--p-only policy does not fit)")
-        trained = pol.meta.get("config", {}) if isinstance(pol.meta.get("config"), dict) else {}
-        out[name] = {"policy": str(path), "sha256": pol.meta.get("sha256"),
+        trained = pol.config
+        out[name] = {"policy": str(path), "sha256": pol.sha256,
                      "trained_behind": pol.projector, "run_behind": spec.projector,
                      "trained_on": trained.get("system", "paper"), "run_on": config.system}
     return out

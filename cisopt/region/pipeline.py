@@ -28,6 +28,11 @@ Pipeline (paper Sec. III-C-1, with the choices documented in the README):
    accuracy, ROC AUC, AP, false-safe rate, overall and in the band
    ``|margin| < band_margin`` around the true boundary.
 
+Every point of the pipeline is drawn from the box ``vd_range x id_range x
+iq_range``; the trained region stores that box as its domain
+(:attr:`~cisopt.region.StabilityRegion.domain`), outside which the learned
+set admits nothing.
+
 Every random draw comes from ``seed``.
 """
 
@@ -49,7 +54,7 @@ from cisopt.model import GridFollowingVSC, VSCParams, eigen_stability, get_grid,
 from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
 from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
 from cisopt.region.metrics import classification_report
-from cisopt.region.region import StabilityRegion, logit_of
+from cisopt.region.region import DEFAULT_DOMAIN, StabilityRegion, logit_of
 
 __all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples", "falsify_tau",
            "evaluation_set", "LABEL_SOURCES"]
@@ -68,7 +73,11 @@ class RegionTrainConfig:
         train_dnn1: Train DNN1 (needed for ``label_source = "dnn1-gnc"``).
         dnn1: DNN1 configuration.
         label_source: ``"eigen"`` or ``"dnn1-gnc"``.
-        vd_range, id_range, iq_range: The operating domain (V, A, A).
+        vd_range, id_range, iq_range: The operating domain (V, A, A): every
+            training, calibration and evaluation point is drawn from this box,
+            and the trained region stores it as its
+            :attr:`~cisopt.region.StabilityRegion.domain` (outside it the
+            learned set admits nothing).
         n_uniform: Uniform random labelled points.
         n_boundary_seeds: Jittered pairs tried for boundary points.
         dnn2: DNN2 configuration.
@@ -89,9 +98,9 @@ class RegionTrainConfig:
     train_dnn1: bool = True
     dnn1: DNN1Config = field(default_factory=DNN1Config)
     label_source: str = "eigen"
-    vd_range: tuple[float, float] = (100.0, 200.0)
-    id_range: tuple[float, float] = (-20.0, 20.0)
-    iq_range: tuple[float, float] = (-20.0, 20.0)
+    vd_range: tuple[float, float] = DEFAULT_DOMAIN[0]
+    id_range: tuple[float, float] = DEFAULT_DOMAIN[1]
+    iq_range: tuple[float, float] = DEFAULT_DOMAIN[2]
     n_uniform: int = 200_000
     n_boundary_seeds: int = 600_000
     dnn2: DNN2Config = field(default_factory=DNN2Config)
@@ -146,17 +155,38 @@ class RegionTrainConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> RegionTrainConfig:
-        """Read a TOML file with the keys of this class."""
-        from cisopt.errors import InputFileError
+        """Read a TOML file with the keys of this class (top level or ``[train_region]``).
+
+        Raises :class:`~cisopt.errors.InputFileError` naming the file for a
+        missing, unreadable or invalid file, and
+        :class:`~cisopt.errors.InvalidParameterError` for a setting that is
+        unknown or of the wrong type or range.
+        """
+        from cisopt.errors import CisoptError, InputFileError
 
         path = Path(path)
+        name = f"config file {str(path)!r}"
+        if not path.exists():
+            raise InputFileError(f"{name} does not exist")
         if not path.is_file():
-            raise InputFileError(f"config file {str(path)!r} does not exist")
+            raise InputFileError(f"{name} is not a regular file")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputFileError(f"{name} cannot be read as UTF-8 text "
+                                 f"({type(exc).__name__})") from None
         except tomllib.TOMLDecodeError as exc:
-            raise InputFileError(f"{path.name}: invalid TOML: {exc}") from None
-        return cls.from_dict(data.get("train_region", data))
+            raise InputFileError(f"{name}: invalid TOML: {exc}") from None
+        table = data.get("train_region", data)
+        if not isinstance(table, dict):
+            raise InvalidParameterError(f"{name}: [train_region] must be a table")
+        try:
+            return cls.from_dict(table)
+        except CisoptError as exc:
+            raise InvalidParameterError(f"{name}: {exc}") from None
+        except (TypeError, ValueError) as exc:  # a value of the wrong type or shape
+            raise InvalidParameterError(f"{name}: a setting has the wrong type or shape "
+                                        f"({' '.join(str(exc).split())})") from None
 
 
 def _sub(cls, data: dict[str, Any], prefix: str):
@@ -289,6 +319,11 @@ def evaluation_set(
     return ops, eigen_stability(ops, params)
 
 
+def _domain(config: RegionTrainConfig) -> tuple[tuple[float, float], ...]:
+    """The sampling box of ``config``: the trained region's domain."""
+    return (tuple(config.vd_range), tuple(config.id_range), tuple(config.iq_range))
+
+
 def _hash(*arrays: np.ndarray) -> str:
     h = hashlib.sha256()
     for a in arrays:
@@ -364,7 +399,7 @@ def train_region(
     t0 = time.perf_counter()
     net, stats = train_dnn2(ops_tr, lab_tr, cfg.dnn2, seed=cfg.seed, progress=bar("DNN2"))
     timings["dnn2_s"] = time.perf_counter() - t0
-    region = region_from_net(net, params=params)
+    region = region_from_net(net, params=params, domain=_domain(cfg))
 
     # --- calibrate tau on eigenvalue truth
     cal_ops, cal_truth = evaluation_set(cfg, params, salt=2)

@@ -1,8 +1,14 @@
 r"""The stability region object: DNN2 as P(stable | o), the safe set, exports.
 
-``S_tau = {o = (vd, id, iq) : DNN2(o) >= tau}`` (paper eq. safe_set_tau).
-DNN2 is a standardized MLP with smooth (tanh) hidden layers ending in one
-logit; ``probability = sigmoid(logit)``. The same weights are evaluated
+``S_tau = {o = (vd, id, iq) in D : DNN2(o) >= tau}`` (paper eq. safe_set_tau),
+with ``D`` the *domain*: the box of operating points DNN2 was trained on
+(:attr:`StabilityRegion.domain`, from the training configuration's
+``vd_range``, ``id_range``, ``iq_range``). Outside its domain the learned set
+admits nothing: :meth:`StabilityRegion.margin` is ``-inf`` there, so every
+caller that asks ``margin >= 0`` (the projectors, the safety filter's guard,
+the environment) treats an out-of-domain point as not admissible. DNN2 is a
+standardized MLP with smooth (tanh) hidden layers ending in one logit;
+``probability = sigmoid(logit)``. The same weights are evaluated
 
 * in numpy (:meth:`StabilityRegion.logit`, :meth:`probability`,
   :meth:`grad_logit` - forward and reverse pass by hand, batched, float64),
@@ -10,15 +16,23 @@ logit; ``probability = sigmoid(logit)``. The same weights are evaluated
 * in CasADi (:meth:`StabilityRegion.to_casadi`, an ``SX`` expression of the
   weights for the NLP projector).
 
-One versioned ``.npz`` file holds the weights, standardization, ``tau``, the
-system parameters the region was trained for, the training configuration,
-a hash of the training data and the metrics (:meth:`save`, :meth:`load`).
+These are the raw network: they are defined everywhere, but they are no
+safety statement outside the domain (:meth:`margin` is).
+
+One versioned ``.npz`` file (schema :data:`REGION_SCHEMA`) holds the weights,
+standardization, ``tau``, the domain, the system parameters the region was
+trained for and the metadata (training configuration, a hash of the training
+data, the metrics) (:meth:`save`, :meth:`load`). Its SHA-256 covers all of it,
+every array with its name, dtype and shape and every header field
+(:func:`cisopt.manifest.content_sha256`); :attr:`StabilityRegion.sha256` is
+that hash of the region's content, which for a loaded region is the hash
+computed from the file as read.
 """
 
 from __future__ import annotations
 
-import json
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -27,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError
-from cisopt.manifest import json_default, sha256_arrays
+from cisopt.manifest import canonical_json, content_sha256, read_hashed_npz, write_hashed_npz
 from cisopt.model import LABEL_METHODS, LabelResult, VSCParams, as_operating_points, system_of
 
 __all__ = [
@@ -35,12 +49,21 @@ __all__ = [
     "logit_of",
     "RegionFileError",
     "REGION_SCHEMA",
+    "DEFAULT_DOMAIN",
     "default_region_path",
     "load_default_region",
 ]
 
-REGION_SCHEMA = "cisopt.region/1"
+REGION_SCHEMA = "cisopt.region/2"
 _ACT = {"tanh": (np.tanh, lambda y: 1.0 - y * y)}
+
+#: The training box of the default :class:`~cisopt.region.RegionTrainConfig`:
+#: ``((vd_lo, vd_hi), (id_lo, id_hi), (iq_lo, iq_hi))`` in V, A, A.
+DEFAULT_DOMAIN: tuple[tuple[float, float], ...] = ((100.0, 200.0), (-20.0, 20.0), (-20.0, 20.0))
+_AXES = ("vd", "id", "iq")
+_HEADER_FIELDS = ("schema", "n_layers", "activation", "tau", "params", "domain", "metadata")
+_DNN1_NAME = re.compile(r"(W|b)\d{1,3}|in_mean|in_std|out_mean|out_std")
+_MAX_LAYERS = 64
 
 
 def logit_of(p: float) -> float:
@@ -58,7 +81,39 @@ def logit_of(p: float) -> float:
 
 
 class RegionFileError(InputFileError):
-    """A region model file is missing, corrupted, or does not match."""
+    """A region model file is missing, corrupted, tampered with, or does not match."""
+
+
+def _is_real(x: object) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+def _check_domain(domain: object) -> tuple[tuple[float, float], ...]:
+    """``domain`` as three ``(lo, hi)`` float pairs; raises :class:`CisoptError` if malformed."""
+    try:
+        pairs = tuple(tuple(pair) for pair in domain)  # type: ignore[union-attr]
+    except TypeError:
+        pairs = ()
+    if len(pairs) != 3 or any(len(p) != 2 or not all(_is_real(v) for v in p) for p in pairs):
+        raise CisoptError("domain must be three (low, high) pairs for vd, id, iq; "
+                          f"got {domain!r}")
+    out = tuple((float(lo), float(hi)) for lo, hi in pairs)
+    for axis, (lo, hi) in zip(_AXES, out, strict=True):
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise CisoptError(f"domain {axis} must be finite [low, high] with low < high; "
+                              f"got [{lo!r}, {hi!r}]")
+    if out[0][0] <= 0.0:
+        raise CisoptError(f"domain vd must lie above 0 V; got [{out[0][0]!r}, {out[0][1]!r}]")
+    return out
+
+
+def _finite_float64(name: str, a: object, ndim: int) -> np.ndarray:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim != ndim:
+        raise CisoptError(f"{name} must be {ndim}-D; got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CisoptError(f"{name} holds a non-finite value (NaN or inf)")
+    return arr
 
 
 def default_region_path(params: VSCParams | None = None) -> Path:
@@ -83,21 +138,31 @@ def default_region_path(params: VSCParams | None = None) -> Path:
 
 @dataclass
 class StabilityRegion:
-    """DNN2, its threshold and its provenance.
+    """DNN2, its threshold, its domain and its provenance.
 
     Attributes:
         weights: Affine layers ``[(W, b), ...]`` input to output (float64,
             ``W`` of shape ``(out, in)``), acting on standardized inputs.
-        in_mean, in_std: Input standardization of (vd, id, iq).
+        in_mean, in_std: Input standardization of (vd, id, iq) (``in_std > 0``).
         activation: Hidden activation (``"tanh"``).
-        tau: Default threshold of the safe set (probability).
+        tau: Default threshold of the safe set (probability in (0, 1)).
         params: System parameters the region was trained for.
         metadata: Training configuration, data hash, metrics.
         dnn1: Optional DNN1 layers and standardization (the paper's surrogate).
+        domain: The box DNN2 was trained on, ``((vd_lo, vd_hi), (id_lo, id_hi),
+            (iq_lo, iq_hi))`` in V, A, A (default :data:`DEFAULT_DOMAIN`, the
+            default training box); outside it the learned set admits nothing.
+
+    Construction checks the content (finite float64 weights of consistent
+    shapes ending in one logit, ``in_std > 0``, ``tau`` in (0, 1), a known
+    activation, a well-formed domain) and raises :class:`CisoptError` with
+    the reason.
 
     Example:
         >>> region = load_default_region()
         >>> region.is_safe([(171.5, 13.1, -6.3), (171.5, 18.0, -8.7)]).tolist()
+        [True, False]
+        >>> region.in_domain([(171.5, 13.1, -6.3), (90.0, 13.1, -6.3)]).tolist()
         [True, False]
     """
 
@@ -109,12 +174,67 @@ class StabilityRegion:
     params: VSCParams = field(default_factory=VSCParams)
     metadata: dict[str, Any] = field(default_factory=dict)
     dnn1: dict[str, np.ndarray] | None = None
+    domain: tuple[tuple[float, float], ...] = DEFAULT_DOMAIN
 
     def __post_init__(self) -> None:
-        if self.activation not in _ACT:
+        if not isinstance(self.activation, str) or self.activation not in _ACT:
             raise CisoptError(f"activation must be one of {sorted(_ACT)}; got {self.activation!r}")
-        if not 0.0 < self.tau < 1.0:
+        if not (_is_real(self.tau) and 0.0 < float(self.tau) < 1.0):
             raise CisoptError(f"tau must be a probability in (0, 1); got {self.tau!r}")
+        self.tau = float(self.tau)
+        self.domain = _check_domain(self.domain)
+        if not isinstance(self.params, VSCParams):
+            raise CisoptError(f"params must be VSCParams; got {type(self.params).__name__}")
+        if not isinstance(self.metadata, dict):
+            raise CisoptError(f"metadata must be a dict; got {type(self.metadata).__name__}")
+        layers = list(self.weights)
+        if not 1 <= len(layers) <= _MAX_LAYERS:
+            raise CisoptError(f"weights must hold 1 to {_MAX_LAYERS} layers; got {len(layers)}")
+        weights, n_in = [], 3
+        for k, layer in enumerate(layers):
+            if len(layer) != 2:
+                raise CisoptError(f"layer {k} must be a pair (W{k}, b{k})")
+            W = _finite_float64(f"W{k}", layer[0], 2)
+            b = _finite_float64(f"b{k}", layer[1], 1)
+            if W.shape[1] != n_in or W.shape[0] < 1 or b.shape != (W.shape[0],):
+                raise CisoptError(
+                    f"W{k} has shape {W.shape} and b{k} {b.shape}; layer {k} must map {n_in} "
+                    f"inputs: W{k} of shape (out, {n_in}) and b{k} of shape (out,)")
+            weights.append((W, b))
+            n_in = W.shape[0]
+        if n_in != 1:
+            raise CisoptError(f"the last layer must give one logit; W{len(layers) - 1} gives "
+                              f"{n_in} outputs")
+        self.weights = weights
+        self.in_mean = _finite_float64("in_mean", self.in_mean, 1)
+        self.in_std = _finite_float64("in_std", self.in_std, 1)
+        if self.in_mean.shape != (3,) or self.in_std.shape != (3,):
+            raise CisoptError(f"in_mean and in_std must have shape (3,); got "
+                              f"{self.in_mean.shape} and {self.in_std.shape}")
+        if not np.all(self.in_std > 0.0):
+            raise CisoptError(f"in_std must be > 0 (a scale); got {self.in_std.tolist()}")
+        if self.dnn1 is not None:
+            if not isinstance(self.dnn1, dict):
+                raise CisoptError(f"dnn1 must be a dict of arrays; got {type(self.dnn1).__name__}")
+            dnn1 = {}
+            for k, v in self.dnn1.items():
+                if not (isinstance(k, str) and _DNN1_NAME.fullmatch(k)):
+                    raise CisoptError(f"unknown DNN1 array {k!r}")
+                dnn1[k] = _finite_float64(f"dnn1_{k}", v, np.ndim(v))
+            self.dnn1 = dnn1
+
+    # ----------------------------------------------------------- domain
+    def in_domain(self, ops: object) -> np.ndarray:
+        """Whether each of ``(n, 3)`` points lies in the training box (closed), shape ``(n,)``."""
+        return self._inside(as_operating_points(ops))
+
+    def _inside(self, o: np.ndarray) -> np.ndarray:
+        cached = self.__dict__.get("_box")
+        if cached is None or cached[0] is not self.domain:  # domain reassigned: rebuild
+            box = np.asarray(self.domain, dtype=np.float64)
+            cached = self.__dict__["_box"] = (self.domain, box[:, 0].copy(), box[:, 1].copy())
+        _, lo, hi = cached
+        return ((o >= lo) & (o <= hi)).all(axis=1)
 
     # ------------------------------------------------------------ numpy
     def _forward(
@@ -132,7 +252,11 @@ class StabilityRegion:
         return (h @ W.T + b)[:, 0], hs
 
     def logit(self, ops: object) -> np.ndarray:
-        """DNN2 logit ``log(p / (1 - p))`` for ``(n, 3)`` points, shape ``(n,)``."""
+        """DNN2 logit ``log(p / (1 - p))`` for ``(n, 3)`` points, shape ``(n,)``.
+
+        The raw network output, defined everywhere; outside :attr:`domain` it
+        is an extrapolation and no safety statement (use :meth:`margin`).
+        """
         return self._forward(ops)[0]
 
     def logit_trusted(self, ops: np.ndarray) -> np.ndarray:
@@ -140,12 +264,16 @@ class StabilityRegion:
         return self._forward(ops, validate=False)[0]
 
     def probability(self, ops: object) -> np.ndarray:
-        """P(stable) for ``(n, 3)`` points, shape ``(n,)``."""
+        """P(stable) for ``(n, 3)`` points, shape ``(n,)``.
+
+        The raw network output like :meth:`logit`: outside :attr:`domain` it
+        is no safety statement.
+        """
         z = self.logit(ops)
         return 0.5 * (1.0 + np.tanh(0.5 * z))
 
     def grad_logit(self, ops: object) -> tuple[np.ndarray, np.ndarray]:
-        """``(logit, d logit / d o)`` with the gradient of shape ``(n, 3)``."""
+        """``(logit, d logit / d o)`` with the gradient of shape ``(n, 3)`` (raw network)."""
         z, hs = self._forward(ops)
         _, dact = _ACT[self.activation]
         g = np.broadcast_to(self.weights[-1][0], (z.size, self.weights[-1][0].shape[1])).copy()
@@ -155,29 +283,42 @@ class StabilityRegion:
 
     @property
     def logit_tau(self) -> float:
-        """``log(tau / (1 - tau))``: the safe set is ``logit >= logit_tau``."""
+        """``log(tau / (1 - tau))``: the safe set is ``logit >= logit_tau`` in the domain."""
         return logit_of(self.tau)
 
     def margin(self, ops: object, tau: float | None = None, *,
-               validate: bool = True) -> np.ndarray:
+               validate: bool = True, extrapolate: bool = False) -> np.ndarray:
         """DNN2 logit minus ``logit tau``: ``>= 0`` exactly on ``S_tau``, shape ``(n,)``.
 
         The one implementation of "inside the learned set by how much" (in
         logit units); the projectors, the safety filter's guard, the
         environment's observed margin and ``cisopt label --method dnn2`` call
-        it. ``tau`` defaults to the region's; ``validate=False`` skips the
-        input checks for callers that validated already.
+        it. Outside :attr:`domain` (and for a non-finite point when
+        ``validate=False``) it is ``-inf``: outside its domain the learned
+        set admits nothing, so every ``margin >= 0`` test refuses the point.
+        ``tau`` defaults to the region's; ``validate=False`` skips the input
+        checks for callers that validated already. ``extrapolate=True``
+        returns the raw network's value outside the domain too: a *feature*
+        (e.g. an observation an agent was trained on), never an admissibility
+        test.
         """
         lt = self.logit_tau if tau is None else logit_of(float(tau))
-        return self._forward(ops, validate=validate)[0] - lt
+        o = as_operating_points(ops) if validate else np.asarray(ops, dtype=np.float64)
+        z = self._forward(o, validate=False)[0] - lt
+        if extrapolate:
+            return z
+        inside = self._inside(o)
+        if not inside.all():
+            z[~inside] = -np.inf
+        return z
 
     def is_safe(self, ops: object, tau: float | None = None) -> np.ndarray:
-        """Membership of the safe set ``S_tau`` (default ``tau``: the region's)."""
+        """Membership of ``S_tau`` (default ``tau``: the region's); never outside the domain."""
         return self.margin(ops, tau) >= 0.0
 
     # ------------------------------------------------------------ torch
     def torch_module(self):
-        """A ``torch.nn.Module`` with these weights (float64), ``o -> logit``."""
+        """A ``torch.nn.Module`` with these weights (float64), ``o -> logit`` (raw network)."""
         import torch
         from torch import nn
 
@@ -195,7 +336,7 @@ class StabilityRegion:
         return net.eval()
 
     def torch_logit(self, ops):
-        """Differentiable logit of a ``(n, 3)`` torch tensor (float64)."""
+        """Differentiable logit of a ``(n, 3)`` torch tensor (float64; raw network)."""
         if not hasattr(self, "_torch_net"):
             self._torch_net = self.torch_module()
         return self._torch_net(ops)[..., 0]
@@ -205,7 +346,9 @@ class StabilityRegion:
         """CasADi ``Function`` ``dnn2_logit(o[3]) -> logit`` built from the weights.
 
         Returns a function with one 3-vector input and one scalar output; its
-        derivatives come from CasADi's algorithmic differentiation.
+        derivatives come from CasADi's algorithmic differentiation. It is the
+        raw network: a caller keeps its points in :attr:`domain` itself (and
+        checks its result with :meth:`margin`).
         """
         try:
             import casadi as ca
@@ -220,63 +363,124 @@ class StabilityRegion:
         return ca.Function("dnn2_logit", [o], [z], ["o"], ["logit"])
 
     # ------------------------------------------------------ persistence
-    def save(self, path: str | Path) -> Path:
-        """Write the region as one versioned ``.npz`` file."""
-        path = Path(path)
-        arrays: dict[str, np.ndarray] = {
-            "in_mean": self.in_mean,
-            "in_std": self.in_std,
-        }
+    def _content(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The header and the arrays of the region's file (hashed as a whole)."""
+        arrays: dict[str, np.ndarray] = {"in_mean": self.in_mean, "in_std": self.in_std}
         for k, (W, b) in enumerate(self.weights):
             arrays[f"W{k}"] = W
             arrays[f"b{k}"] = b
         if self.dnn1 is not None:
             for k, v in self.dnn1.items():
                 arrays[f"dnn1_{k}"] = v
-        meta = {
+        header = {
             "schema": REGION_SCHEMA,
             "n_layers": len(self.weights),
             "activation": self.activation,
             "tau": self.tau,
             "params": self.params.to_dict(),
+            "domain": {axis: list(pair) for axis, pair in zip(_AXES, self.domain, strict=True)},
             "metadata": self.metadata,
         }
-        meta["weights_sha256"] = sha256_arrays(arrays)
-        with path.open("wb") as fh:
-            np.savez(fh, meta=np.array(json.dumps(meta, default=json_default)), **arrays)
+        return header, arrays
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the region's whole content (:func:`cisopt.manifest.content_sha256`).
+
+        Every array with its name, dtype and shape, ``tau``, the activation,
+        the layer count, the domain, the system parameters and the metadata.
+        It is what :meth:`save` records; for a region from :meth:`load` it is
+        the hash computed from the file as read (load refuses a file whose
+        recorded hash differs). Computed from the current content on each
+        access.
+        """
+        return content_sha256(*self._content())
+
+    def save(self, path: str | Path) -> Path:
+        """Write the region as one versioned ``.npz`` file at exactly ``path``."""
+        path = Path(path)
+        header, arrays = self._content()
+        write_hashed_npz(path, "meta", header, arrays)
         return path
 
     @classmethod
     def load(cls, path: str | Path, params: VSCParams | None = None) -> StabilityRegion:
         """Read a region file; ``params`` (if given) must match the stored set.
 
-        Raises :class:`RegionFileError` naming the file and what was expected
-        when the file is missing, corrupted, of another schema version, or
-        trained for other system parameters.
+        Raises :class:`RegionFileError`, in one line naming the file and the
+        reason, when the file is missing, a directory, unreadable (truncated,
+        corrupted, not an ``.npz``), of another schema version, when its
+        content does not match its recorded SHA-256 (any array or header
+        field edited), when its content is invalid (an array missing, extra,
+        of another dtype than float64 or of inconsistent shape; non-finite
+        weights; ``in_std <= 0``; ``tau`` outside (0, 1); an unknown
+        activation; a malformed domain), when it contradicts its own hashed
+        training record (``tau`` below the calibrated ``tau`` in
+        ``metadata.metrics.calibration``, a domain beyond the training box in
+        ``metadata.config``), or when it was trained for other system
+        parameters than ``params``.
+
+        A file that passes is self-consistent: cisopt cannot tell it from a
+        retrained model, and records its :attr:`sha256` (computed from what
+        was read) wherever it records the model.
         """
         path = Path(path)
-        if not path.is_file():
-            raise RegionFileError(f"region model {str(path)!r} does not exist")
+        name = f"region model {str(path)!r}"
+        header, arrays, sha = read_hashed_npz(
+            path, "meta", schema=REGION_SCHEMA, what="region model", error=RegionFileError,
+            old_schema_hint=(" (an older cisopt's format, whose hash does not cover tau and "
+                             "the header; retrain it with `cisopt train-region`)"))
+
+        def invalid(reason: str) -> RegionFileError:
+            return RegionFileError(f"{name} is invalid: {reason}")
+
+        missing = [k for k in _HEADER_FIELDS if k not in header]
+        extra = sorted(k for k in header if k not in _HEADER_FIELDS)
+        if missing or extra:
+            raise invalid(f"header fields missing {missing}, unexpected {extra[:5]}")
+        n = header["n_layers"]
+        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
+            raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
+        wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
+        dnn1_names = {k for k in arrays if k.startswith("dnn1_")}
+        lacking = sorted(wanted - set(arrays))
+        unexpected = sorted(set(arrays) - wanted - dnn1_names)
+        if lacking or unexpected:
+            raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} "
+                          f"(for n_layers = {n})")
+        for k, a in arrays.items():
+            if a.dtype != np.float64:
+                raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
+        if not isinstance(header["params"], dict):
+            raise invalid("params is not a table of system parameters")
         try:
-            with np.load(path, allow_pickle=False) as d:
-                meta = json.loads(str(d["meta"]))
-                arrays = {k: d[k] for k in d.files if k != "meta"}
-        except Exception as exc:  # zipfile, JSON, key errors: all mean corrupted
-            raise RegionFileError(
-                f"region model {str(path)!r} is corrupted or not a cisopt region file "
-                f"({type(exc).__name__}: {exc})"
-            ) from None
-        if meta.get("schema") != REGION_SCHEMA:
-            raise RegionFileError(
-                f"region model {str(path)!r} has schema {meta.get('schema')!r}; "
-                f"this cisopt reads {REGION_SCHEMA!r} (retrain with `cisopt train-region`)"
+            stored = VSCParams.from_dict(header["params"])
+        except Exception as exc:  # any refusal of the parameters
+            raise invalid(f"params: {exc}") from None
+        dom = header["domain"]
+        if not (isinstance(dom, dict) and sorted(dom) == sorted(_AXES)):
+            raise invalid(f"domain must be a table with keys {list(_AXES)}; got {dom!r}")
+        try:
+            region = cls(
+                weights=[(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)],
+                in_mean=arrays["in_mean"],
+                in_std=arrays["in_std"],
+                activation=header["activation"],
+                tau=header["tau"],
+                params=stored,
+                metadata=header["metadata"],
+                dnn1={k[5:]: v for k, v in arrays.items() if k in dnn1_names} or None,
+                domain=tuple(dom[axis] for axis in _AXES),
             )
-        if meta.get("weights_sha256") != sha256_arrays(arrays):
-            raise RegionFileError(
-                f"region model {str(path)!r} is corrupted: its weights do not match "
-                "their recorded SHA-256"
-            )
-        stored = VSCParams.from_dict(meta["params"])
+        except CisoptError as exc:
+            raise invalid(str(exc)) from None
+        reason = region._contradiction()
+        if reason:
+            raise invalid(reason)
+        if region.sha256 != sha:
+            fields = [k for k in _HEADER_FIELDS
+                      if canonical_json(region._content()[0][k]) != canonical_json(header[k])]
+            raise invalid(f"header field(s) {fields} are not in the form cisopt writes")
         if params is not None and params != stored:
             diff = {
                 k: (v, getattr(params, k))
@@ -285,22 +489,29 @@ class StabilityRegion:
             }
             detail = ", ".join(f"{k}: file {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
             raise RegionFileError(
-                f"region model {str(path)!r} was trained for other system parameters "
+                f"{name} was trained for other system parameters "
                 f"({detail}); train one for these with `cisopt train-region`"
             )
-        n = int(meta["n_layers"])
-        weights = [(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)]
-        dnn1 = {k[5:]: v for k, v in arrays.items() if k.startswith("dnn1_")} or None
-        return cls(
-            weights=weights,
-            in_mean=arrays["in_mean"],
-            in_std=arrays["in_std"],
-            activation=meta["activation"],
-            tau=float(meta["tau"]),
-            params=stored,
-            metadata=meta.get("metadata", {}),
-            dnn1=dnn1,
-        )
+        return region
+
+    def _contradiction(self) -> str:
+        """Why the header contradicts the hashed training record in ``metadata`` ('' if not)."""
+        meta = self.metadata
+        cal = meta.get("metrics", {}).get("calibration", {}) if isinstance(
+            meta.get("metrics"), dict) else {}
+        cal_tau = cal.get("tau") if isinstance(cal, dict) else None
+        if _is_real(cal_tau) and self.tau < float(cal_tau):
+            return (f"tau {self.tau!r} is below the tau calibrated for this model "
+                    f"({float(cal_tau)!r}, metadata.metrics.calibration.tau)")
+        cfg = meta.get("config")
+        if isinstance(cfg, dict):
+            for axis, (lo, hi) in zip(_AXES, self.domain, strict=True):
+                rng = cfg.get(f"{axis}_range")
+                if (isinstance(rng, list) and len(rng) == 2 and all(_is_real(v) for v in rng)
+                        and not (float(rng[0]) <= lo and hi <= float(rng[1]))):
+                    return (f"domain {axis} [{lo!r}, {hi!r}] reaches beyond the box it was "
+                            f"trained on ({rng!r}, metadata.config.{axis}_range)")
+        return ""
 
 
 def load_default_region(params: VSCParams | None = None) -> StabilityRegion:
@@ -308,18 +519,22 @@ def load_default_region(params: VSCParams | None = None) -> StabilityRegion:
     return StabilityRegion.load(default_region_path(params), params)
 
 
-
-
 def _label_dnn2(ops: np.ndarray, model: Any, *, region: StabilityRegion | None = None,
                 tau: float | None = None) -> LabelResult:
     """Label method ``dnn2``: membership of the learned ``S_tau`` (margin in logit units).
 
     ``region`` defaults to the one shipped for the model's system, ``tau`` to
-    the region's. Extra column ``probability`` (DNN2's P(stable)).
+    the region's. Extra columns ``probability`` (DNN2's P(stable)) and
+    ``in_domain`` (1 inside the region's training box, else 0). A point
+    outside the domain is a status, not a guess: ``stable`` 0, ``margin``
+    and ``probability`` NaN.
     """
     region = region if region is not None else load_default_region(model.params)
+    inside = region.in_domain(ops)
     m = region.margin(ops, tau)
-    return LabelResult("dnn2", ops, m >= 0.0, m, {"probability": region.probability(ops)},
+    prob = np.where(inside, region.probability(ops), np.nan)
+    return LabelResult("dnn2", ops, inside & (m >= 0.0), np.where(inside, m, np.nan),
+                       {"probability": prob, "in_domain": inside.astype(int)},
                        "(logit - logit tau)")
 
 
