@@ -120,10 +120,9 @@ def test_nlp_reports_the_real_ipopt_failure(success, x, expected, monkeypatch):
     assert all(r.startswith(expected) for r in res.reason)
 
 
-@pytest.mark.parametrize("name", STABILITY)
+# the oracle asks the eigenvalues, not the region: its own fault is the next test's
+@pytest.mark.parametrize("name", [n for n in STABILITY if n != "oracle"])
 def test_a_region_that_returns_nan_admits_nothing(name, monkeypatch):
-    if name == "oracle":
-        pytest.skip("the oracle asks the eigenvalues, not the region")
     p = make_projector(name)
     monkeypatch.setattr(p.region, "margin", lambda ops, tau=None, validate=True:
                         np.full(np.asarray(ops).shape[0], np.nan))
