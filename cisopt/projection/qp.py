@@ -85,10 +85,12 @@ class QPProjector(PointwiseProjector):
         }
 
     def _setup(self) -> None:
-        """A fresh OSQP workspace (set up once per projected point, then updated per SQP step).
+        """The OSQP workspace: set up once, then updated and warm-started per SQP step.
 
-        A workspace carries state from solve to solve (its factorization, rho); a
-        fresh one per point makes the answer a function of the input alone.
+        Its answers vary in their last bits from run to run; every solution is
+        therefore refined on its active constraints in closed form
+        (:func:`_refine_active_set`), which makes the iterates, and the answer, a
+        function of the input alone.
         """
         self._solver = self._osqp.OSQP()
         self._solver.setup(
@@ -132,7 +134,6 @@ class QPProjector(PointwiseProjector):
         return res.x, False, res.info.iter, status
 
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
-        self._setup()
         vd = bk.vd
         x = x0
         evals = iters = 0
