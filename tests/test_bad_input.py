@@ -754,3 +754,23 @@ def test_label_output_reads_back_as_the_identical_float64(tmp_path, method):
     for k in new:
         if np.asarray(ref[k]).dtype.kind == "f":
             assert [float(r[k]) for r in rows] == np.asarray(ref[k]).tolist(), k
+
+
+@pytest.mark.parametrize("toml,field", [
+    ("seed = true\n", "seed"), ('seed = "x"\n', "seed"), ("n_uniform = 2.5\n", "n_uniform"),
+    ('falsify = "no"\n', "falsify"), ("band_margin = -1.0\n", "band_margin"),
+    ("vd_range = [100.0]\n", "vd_range"), ('vd_range = ["a", 200]\n', "vd_range"),
+    ('scan_axes = "fp"\n', "scan_axes"), ('[dnn2]\nepochs = "x"\n', "dnn2.epochs"),
+    ("[dnn2]\nlr = -1.0\n", "dnn2.lr"), ("[dnn1]\nhidden = [64, 0]\n", "dnn1.hidden"),
+    ("dnn2 = 3\n", "dnn2"),
+])
+def test_train_region_config_types_refused_before_training(toml, field, tmp_path, capsys):
+    from cisopt.cli import main
+
+    cfg = tmp_path / "region.toml"
+    cfg.write_text(toml)
+    out = tmp_path / "region.npz"
+    assert main(["train-region", "--config", str(cfg), "--output", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+    assert not out.exists()

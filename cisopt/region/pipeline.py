@@ -55,6 +55,7 @@ from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
 from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
 from cisopt.region.metrics import classification_report
 from cisopt.region.region import DEFAULT_DOMAIN, StabilityRegion, logit_of
+from cisopt.validate import boolean, finite_in_range, integer_in_range, string
 
 __all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples", "falsify_tau",
            "evaluation_set", "LABEL_SOURCES"]
@@ -113,6 +114,29 @@ class RegionTrainConfig:
     falsify_points: int = 100_000
 
     def __post_init__(self) -> None:
+        # types first, so that a wrong-typed setting never reaches the training
+        integer_in_range("seed", self.seed, 0, 2**32 - 1)
+        for name in ("n_uniform", "n_boundary_seeds", "n_calibration",
+                     "n_calibration_boundary_seeds", "n_evaluation", "dnn1_eval_points",
+                     "falsify_points"):
+            integer_in_range(name, getattr(self, name), 0, 100_000_000)
+        for name in ("train_dnn1", "falsify"):
+            boolean(name, getattr(self, name))
+        string("scan_grid", self.scan_grid)
+        string("label_source", self.label_source)
+        finite_in_range("band_margin", self.band_margin, 0.0, 1e6, lo_open=True, unit="1/s")
+        if not (isinstance(self.scan_axes, dict)
+                and all(isinstance(k, str) and isinstance(v, str)
+                        for k, v in self.scan_axes.items())):
+            raise InvalidParameterError(
+                f"scan_axes must be a table of axis = \"START:STOP:STEP\" strings; got "
+                f"{self.scan_axes!r}")
+        for name in ("vd_range", "id_range", "iq_range"):
+            v = getattr(self, name)
+            if not (isinstance(v, (tuple, list)) and len(v) == 2):
+                raise InvalidParameterError(f"{name} must be [low, high]; got {v!r}")
+            for x in v:
+                finite_in_range(name, x, -1e6, 1e6)
         if self.label_source not in LABEL_SOURCES:
             raise InvalidParameterError(
                 f"label_source must be one of {LABEL_SOURCES}; got {self.label_source!r}"
@@ -150,7 +174,10 @@ class RegionTrainConfig:
             data["dnn2"] = _sub(DNN2Config, data["dnn2"], "dnn2")
         for key in ("vd_range", "id_range", "iq_range"):
             if key in data:
-                data[key] = tuple(float(v) for v in data[key])
+                v = data[key]
+                if not (isinstance(v, (list, tuple)) and len(v) == 2):
+                    raise InvalidParameterError(f"{key} must be [low, high]; got {v!r}")
+                data[key] = tuple(finite_in_range(key, x, -1e6, 1e6) for x in v)
         return cls(**data)
 
     @classmethod
@@ -190,16 +217,34 @@ class RegionTrainConfig:
 
 
 def _sub(cls, data: dict[str, Any], prefix: str):
-    names = [f.name for f in dataclasses.fields(cls)]
-    for key in data:
-        if key not in names:
+    """A DNN1/DNN2 sub-table: unknown keys and values of another type than the default's refused."""
+    if not isinstance(data, dict):
+        raise InvalidParameterError(f"[{prefix}] must be a table; got {data!r}")
+    fields_ = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in data.items():
+        if key not in fields_:
             raise InvalidParameterError(
-                f"unknown setting {prefix}.{key}{did_you_mean(key, names)}"
+                f"unknown setting {prefix}.{key}{did_you_mean(key, list(fields_))}"
             )
-    data = dict(data)
-    if "hidden" in data:
-        data["hidden"] = tuple(int(h) for h in data["hidden"])
-    return cls(**data)
+        f = fields_[key]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        name = f"{prefix}.{key}"
+        if isinstance(default, bool):
+            out[key] = boolean(name, value)
+        elif isinstance(default, int):
+            out[key] = integer_in_range(name, value, 0, 100_000_000)
+        elif isinstance(default, float):
+            out[key] = finite_in_range(name, value, 0.0, 1e9)
+        elif isinstance(default, str):
+            out[key] = string(name, value)
+        elif isinstance(default, tuple):
+            if not isinstance(value, (list, tuple)) or not value:
+                raise InvalidParameterError(f"{name} must be a non-empty list; got {value!r}")
+            out[key] = tuple(integer_in_range(name, v, 1, 100_000) for v in value)
+        else:
+            out[key] = value
+    return cls(**out)
 
 
 def sample_domain(config: RegionTrainConfig, n: int, rng: np.random.Generator) -> np.ndarray:
