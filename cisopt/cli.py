@@ -292,6 +292,17 @@ def _exact(x: Any) -> str:
     return str(x)
 
 
+def _json_number(x: Any) -> Any:
+    """A JSON value: numbers as numbers (floats exactly, non-finite as null), text as text."""
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    return str(x)
+
+
 class _Progress:
     """A minimal progress bar on stderr (silent when stderr is not a terminal)."""
 
@@ -391,7 +402,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
         res = _label(ops, args, params)
         cols = res.columns()
         if args.json:
-            print(json.dumps({k: _exact(v[0]) for k, v in cols.items()}))
+            print(json.dumps({k: _json_number(v[0]) for k, v in cols.items()}))
         else:
             out_of_domain = "in_domain" in cols and not cols["in_domain"][0]
             state = ("OUT OF DOMAIN (not admissible: the learned region was not trained "

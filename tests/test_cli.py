@@ -35,7 +35,7 @@ def test_label_single_point(capsys):
     assert main(["label", "--vd", "171.5", "--id", "13.1", "--iq", "-6.3",
                  "--method", "gnc", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["stable"] == "1" and float(res["margin"]) > 0
+    assert res["stable"] == 1 and isinstance(res["margin"], float) and res["margin"] > 0
 
 
 @pytest.mark.parametrize("method", ["eigen", "gnc", "gnc-band"])
@@ -61,9 +61,9 @@ def test_label_csv_round_trip(tmp_path, method):
 def test_label_param_override_changes_the_answer(capsys):
     args = ["label", "--vd", "171.5", "--id", "18", "--iq", "-8.7", "--json"]
     main(args)
-    assert json.loads(capsys.readouterr().out)["stable"] == "0"
+    assert json.loads(capsys.readouterr().out)["stable"] == 0
     main(args + ["--param", "Lg=0.005"])  # a stiffer grid
-    assert json.loads(capsys.readouterr().out)["stable"] == "1"
+    assert json.loads(capsys.readouterr().out)["stable"] == 1
 
 
 @pytest.mark.parametrize(
@@ -155,7 +155,7 @@ def test_label_dnn2_with_shipped_model(tmp_path, capsys):
     assert main(["label", "--vd", "171.5", "--id", "18", "--iq", "-8.7", "--method", "dnn2",
                  "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["stable"] == "0" and 0.0 <= float(res["probability"]) < 0.5
+    assert res["stable"] == 0 and 0.0 <= res["probability"] < 0.5
     src = _write(tmp_path / "ops.csv", "vd,id,iq\n171.5,13.1,-6.3\n150,0,0\n")
     out = tmp_path / "out.csv"
     assert main(["label", "--input", str(src), "--output", str(out), "--method", "dnn2"]) == 0
