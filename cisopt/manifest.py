@@ -235,7 +235,9 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str,
                     error: type[Exception], missing_error: type[Exception] | None = None,
-                    old_schema_hint: str = "") -> tuple[dict[str, Any], dict[str, Any], str]:
+                    old_schema_hint: str = "",
+                    header_fields: tuple[str, ...] | None = None,
+                    ) -> tuple[dict[str, Any], dict[str, Any], str]:
     """Read a file written by :func:`write_hashed_npz` and check its hash.
 
     Returns ``(header, arrays, sha256)``: the header without its ``sha256``
@@ -245,7 +247,8 @@ def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str
     naming the reason: not a file, not a readable ``.npz`` (truncated, flipped
     bytes, garbage, a member that is not an array, pickled data), a header
     that is not one JSON object, another ``schema`` (with ``old_schema_hint``,
-    what to do), or content that does not match the recorded SHA-256.
+    what to do), content that does not match the recorded SHA-256, or (with
+    ``header_fields``) a header without exactly those fields.
     """
     import numpy as np
 
@@ -296,4 +299,10 @@ def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str
         raise error(f"{name} is corrupted or was edited: its content does not match its "
                     f"recorded SHA-256 (recorded {_one_line(recorded[:12])}..., computed "
                     f"{sha[:12]}...)")
+    if header_fields is not None:
+        missing = [k for k in header_fields if k not in header]
+        extra = sorted(k for k in header if k not in header_fields)
+        if missing or extra:
+            raise error(f"{name} is invalid: header fields missing {missing}, "
+                        f"unexpected {extra[:5]}")
     return header, members, sha

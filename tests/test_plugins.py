@@ -182,11 +182,16 @@ def test_a_runtime_registration_reaches_the_cli_choices():
         build_parser().parse_args(["project", "--method", "shy-test"])
 
 
-def test_a_broken_plugin_is_reported_not_dropped(tmp_path, monkeypatch):
-    dist = tmp_path / "broken_plugin-0.1.dist-info"
+def _installed_metadata(site, dist_name: str, entry: str) -> None:
+    """The metadata an installed distribution leaves, declaring one projector entry point."""
+    dist = site / f"{dist_name.replace('-', '_')}-0.1.dist-info"
     dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[cisopt.projectors]\nbroken = no_such_module:X\n")
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist_name}\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(f"[cisopt.projectors]\n{entry}\n")
+
+
+def test_a_broken_plugin_is_reported_not_dropped(tmp_path, monkeypatch):
+    _installed_metadata(tmp_path, "broken-plugin", "broken = no_such_module:X")
     monkeypatch.syspath_prepend(str(tmp_path))
     try:
         with pytest.raises(PluginError, match="'broken'.*no_such_module"):
@@ -258,10 +263,7 @@ def test_a_builtin_cannot_be_shadowed(tmp_path, monkeypatch):
     with pytest.raises(InvalidParameterError, match="built-in projector"):
         register_projector(Impostor)
     assert PROJECTORS["bisection"] is BisectionProjector
-    dist = tmp_path / "impostor-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: impostor\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[cisopt.projectors]\nbisection = os:path\n")
+    _installed_metadata(tmp_path, "impostor", "bisection = os:path")
     monkeypatch.syspath_prepend(str(tmp_path))
     try:
         with pytest.raises(PluginError, match="would shadow cisopt's built-in"):
@@ -273,10 +275,7 @@ def test_a_builtin_cannot_be_shadowed(tmp_path, monkeypatch):
 
 
 def test_the_cli_reports_a_broken_plugin(tmp_path):
-    dist = tmp_path / "broken_cli_plugin-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-cli-plugin\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[cisopt.projectors]\nbroken = no_such_module:X\n")
+    _installed_metadata(tmp_path, "broken-cli-plugin", "broken = no_such_module:X")
     out = _cli(tmp_path, "label", "--vd", "150", "--id", "0", "--iq", "0", tmp=tmp_path)
     assert out.returncode == 2
     assert "cisopt: error:" in out.stderr and "no_such_module" in out.stderr

@@ -212,7 +212,7 @@ def load_policy(path: str | Path) -> Policy:
     name = f"policy file {str(path)!r}"
     header, arrays, sha = read_hashed_npz(
         path, "header", schema=SCHEMA, what="policy file", error=PolicyFileError,
-        missing_error=_MissingPolicyFile,
+        missing_error=_MissingPolicyFile, header_fields=_HEADER_FIELDS,
         old_schema_hint=(" (an older cisopt's format, whose hash does not cover dtypes and the "
                          "header; export it again from its model.zip with "
                          "cisopt.agents.save_policy, or retrain with `cisopt train-agent`)"))
@@ -220,10 +220,6 @@ def load_policy(path: str | Path) -> Policy:
     def invalid(reason: str) -> PolicyFileError:
         return PolicyFileError(f"{name} is invalid: {reason}")
 
-    missing = [k for k in _HEADER_FIELDS if k not in header]
-    extra = sorted(k for k in header if k not in _HEADER_FIELDS)
-    if missing or extra:
-        raise invalid(f"header fields missing {missing}, unexpected {extra[:5]}")
     for key in ("n_layers", "obs_dim", "action_dim"):
         v = header[key]
         if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):

@@ -428,16 +428,13 @@ class StabilityRegion:
         name = f"region model {str(path)!r}"
         header, arrays, sha = read_hashed_npz(
             path, "meta", schema=REGION_SCHEMA, what="region model", error=RegionFileError,
+            header_fields=_HEADER_FIELDS,
             old_schema_hint=(" (an older cisopt's format, whose hash does not cover tau and "
                              "the header; retrain it with `cisopt train-region`)"))
 
         def invalid(reason: str) -> RegionFileError:
             return RegionFileError(f"{name} is invalid: {reason}")
 
-        missing = [k for k in _HEADER_FIELDS if k not in header]
-        extra = sorted(k for k in header if k not in _HEADER_FIELDS)
-        if missing or extra:
-            raise invalid(f"header fields missing {missing}, unexpected {extra[:5]}")
         n = header["n_layers"]
         if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
             raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
