@@ -4,9 +4,11 @@ r"""The clairvoyant MPC bound: the whole episode optimized with perfect foresigh
 the environment's hidden truth through its public, documented accessors:
 :meth:`~cisopt.envs.ESSFrequencyEnv.scenario` (the whole episode's
 disturbance sequence ``dP_t``, the grid-voltage profile ``Vg(t)`` and the
-initial SOC) and :attr:`~cisopt.envs.ESSFrequencyEnv.network` (the true
-grid's Thevenin impedance), plus the environment's frequency parameters,
-limits and region. It is a labelled lower bound, not a controller.
+initial SOC, and the true grid ``Lg``, ``Rg`` of every step), plus the
+environment's frequency parameters, limits and region. Under a grid scenario
+other than ``nominal`` its stability constraint at step t is the shipped
+grid-adaptive region conditioned on that step's *true* ``Lg`` (the nominal
+region where none is shipped). It is a labelled lower bound, not a controller.
 
 One CasADi/IPOPT problem chooses every (P_t, Q_t) at once:
 
@@ -71,8 +73,13 @@ class ClairvoyantMPC(Controller):
 
         p, lim = env.params, env.limits
         T = p.episode_steps
+        from cisopt.model import grid_thevenin
+
         scen = env.scenario()
-        Z = env.network.impedance
+        # the true grid of every step (hidden truth: the bound is clairvoyant)
+        Zs = [grid_thevenin(env.vsc.replace(Lg=float(lg), Rg=float(rg))).impedance
+              for lg, rg in zip(scen.lg[:T], scen.rg[:T], strict=True)]
+        regions = self._regions(env, scen.lg[:T])
         dp = np.asarray(scen.dp[:T], dtype=float)
         vg = np.asarray(scen.vg[:T], dtype=float)
         a, b = p.step_gains(lim.dt)
@@ -84,7 +91,6 @@ class ClairvoyantMPC(Controller):
         s = opti.variable(T)
         df = opti.variable(T + 1)
         soc = opti.variable(T + 1)
-        f = env.region.to_casadi()
         opti.subject_to(df[0] == 0.0)
         opti.subject_to(soc[0] == scen.soc0)
         P = pdis - pch
@@ -92,12 +98,13 @@ class ClairvoyantMPC(Controller):
             opti.subject_to(df[t + 1] == a * df[t] + b * (dp[t] + P[t]) / p.s_base)
             opti.subject_to(soc[t + 1] == soc[t] + lim.soc_change(pdis[t], pch[t]))
             # |v^2 - Z S| = vg v, on the high-voltage root the circuit settles on
-            (lhs, rhs), (lhs2, rhs2) = pcc_equation(v[t], P[t], q[t], vg[t], Z)
+            (lhs, rhs), (lhs2, rhs2) = pcc_equation(v[t], P[t], q[t], vg[t], Zs[t])
             opti.subject_to(lhs == rhs)
             opti.subject_to(lhs2 >= rhs2)
             opti.subject_to(P[t] ** 2 + q[t] ** 2 <= ((lim.i_max - 1e-3) * v[t]) ** 2)
+            f, logit_tau = regions[t]
             opti.subject_to(f(ca.vertcat(v[t], P[t] / v[t], q[t] / v[t]))
-                            >= env.region.logit_tau + self.logit_margin)
+                            >= logit_tau + self.logit_margin)
             opti.subject_to(s[t] >= df[t + 1] * p.f0)
             opti.subject_to(s[t] >= -df[t + 1] * p.f0)
         opti.subject_to(opti.bounded(0.0, pdis, lim.p_max))
@@ -124,6 +131,30 @@ class ClairvoyantMPC(Controller):
         self.plan = plan
         self._t = 0
         self._p_max, self._q_max = lim.p_max, lim.q_max
+
+    @staticmethod
+    def _regions(env: Any, lgs: np.ndarray) -> list[tuple[Any, float]]:
+        """``(CasADi logit, logit tau)`` of the stability constraint of each step."""
+        if getattr(env, "scenario_name", "nominal") == "nominal":
+            f = env.region.to_casadi()
+            return [(f, env.region.logit_tau)] * len(lgs)
+        from cisopt.region import GridAdaptiveRegion, default_region_path
+
+        path = default_region_path(kind="adaptive")
+        if not path.is_file():
+            f = env.region.to_casadi()
+            return [(f, env.region.logit_tau)] * len(lgs)
+        adaptive = GridAdaptiveRegion.load(path)
+        lo, hi = adaptive.lg_range
+        cache: dict[float, tuple[Any, float]] = {}
+        out = []
+        for lg in lgs:
+            key = float(min(max(np.ceil(lg * 1e4 - 1e-9) / 1e4, lo), hi))
+            if key not in cache:
+                r = adaptive.at(key)
+                cache[key] = (r.to_casadi(), r.logit_tau)
+            out.append(cache[key])
+        return out
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The planned action of the current step."""

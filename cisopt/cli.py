@@ -337,6 +337,30 @@ def _check_model(args: argparse.Namespace) -> None:
         input_file("--model", args.model)
 
 
+def _requirement_from_args(args: argparse.Namespace):
+    """The :class:`~cisopt.model.StabilityRequirement` of ``--margin``/``--min-damping``.
+
+    ``None`` when neither is given (plain stability); the values were range-checked by
+    the parser.
+    """
+    from cisopt.model import StabilityRequirement
+
+    sigma = getattr(args, "margin", None)
+    zeta = getattr(args, "min_damping", None)
+    if sigma is None and zeta is None:
+        return None
+    with _as_options({"sigma": "--margin", "zeta_min": "--min-damping"}):
+        return StabilityRequirement(sigma=0.0 if sigma is None else sigma,
+                                    zeta_min=0.0 if zeta is None else zeta)
+
+
+def _requirement_flags(args: argparse.Namespace) -> str:
+    """``"--margin"``, ``"--min-damping"`` or both, as given."""
+    return " and ".join(o for o, v in (("--margin", getattr(args, "margin", None)),
+                                       ("--min-damping", getattr(args, "min_damping", None)))
+                        if v is not None)
+
+
 def _label(ops, args, params):
     import inspect
 
@@ -344,14 +368,26 @@ def _label(ops, args, params):
 
     # a method that takes a learned region (dnn2, or a plug-in's) gets --model and --tau
     takes = set(inspect.signature(LABEL_METHODS[args.method]).parameters)
+    # a method that takes a requirement (eigen, or a plug-in's) gets --margin and --min-damping
+    options: dict[str, Any] = {}
+    requirement = _requirement_from_args(args)
+    if requirement is not None:
+        if "requirement" not in takes:
+            raise InvalidParameterError(
+                f"{_requirement_flags(args)} must come with a label method that takes a "
+                f"stability requirement (eigen); got --method {args.method}, which cannot "
+                f"express a decay-rate margin or a damping ratio")
+        options["requirement"] = requirement
+        if args.min_damping is not None and "damping" in takes:
+            options["damping"] = True
     if "region" not in takes:
         if args.model is not None or args.tau is not None:
             opt = " and ".join(o for o, v in (("--model", args.model), ("--tau", args.tau))
                                if v is not None)
             raise InvalidParameterError(f"{opt} must come with a label method that takes a "
                                         f"region (dnn2); got --method {args.method}")
-        return label(ops, args.method, params)
-    options = {"region": _load_region(args, params)}
+        return label(ops, args.method, params, **options)
+    options["region"] = _load_region(args, params)
     if args.tau is not None:
         options["tau"] = args.tau
     return label(ops, args.method, params, **options)
@@ -396,17 +432,24 @@ def _cmd_label(args: argparse.Namespace) -> int:
                                     "got --json with --input")
     _check_model(args)
     params = _params(args)
+    requirement = _requirement_from_args(args)
     rows, fields, ops = _points_from_args(args)
     if rows is None:
         single = ops[0].tolist()
         res = _label(ops, args, params)
         cols = res.columns()
         if args.json:
-            print(json.dumps({k: _json_number(v[0]) for k, v in cols.items()}))
+            doc: dict[str, Any] = {k: _json_number(v[0]) for k, v in cols.items()}
+            if requirement is not None:
+                doc["requirement"] = requirement.to_dict()
+            print(json.dumps(doc))
         else:
             out_of_domain = "in_domain" in cols and not cols["in_domain"][0]
             state = ("OUT OF DOMAIN (not admissible: the learned region was not trained "
                      "there)" if out_of_domain else "stable" if res.stable[0] else "UNSTABLE")
+            if requirement is not None and not requirement.plain:
+                state = ("stable with margin" if res.stable[0] else "NOT STABLE WITH MARGIN")
+                state += f" (requirement: {requirement.describe()})"
             extra = ", ".join(
                 f"{k} {_fmt(v[0])}" for k, v in cols.items()
                 if k not in ("vd", "id", "iq", "stable", "margin")
@@ -435,11 +478,13 @@ def _cmd_label(args: argparse.Namespace) -> int:
                 kind="labels",
                 config={"method": args.method, "input": str(args.input),
                         "model": str(args.model) if args.model else None,
-                        "params": params.to_dict()},
+                        "params": params.to_dict(),
+                        "requirement": None if requirement is None else requirement.to_dict()},
             ),
         )
         n_st = int(res.stable.sum())
-        print(f"labelled {len(rows)} points by {args.method}: {n_st} stable, "
+        by = args.method if requirement is None else f"{args.method} ({requirement.describe()})"
+        print(f"labelled {len(rows)} points by {by}: {n_st} stable, "
               f"{len(rows) - n_st} unstable -> {out}", file=sys.stderr)
     return 0
 
@@ -478,16 +523,20 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     f = grid.frequencies()
     print(f"scan: {ops.shape[0]} operating points x {f.size} frequencies "
           f"(grid {args.grid}: {grid.to_dict()})", file=sys.stderr)
+    requirement = _requirement_from_args(args)
     t0 = time.perf_counter()
-    manifest = build_manifest(kind="scan", config=scan_config(grid, params, args.impedance))
-    res = run_scan(grid, params, impedance_method=args.impedance,
+    manifest = build_manifest(kind="scan", config=scan_config(grid, params, args.impedance,
+                                                              requirement))
+    res = run_scan(grid, params, impedance_method=args.impedance, requirement=requirement,
                    progress=_Progress("impedance"), manifest=manifest, backend=args.backend,
                    address=args.address, n_jobs=args.jobs)
     path = save_scan(res, args.output)
     n_st = int(res.stable_eigen.sum())
-    agree = float((res.stable_eigen == res.stable_gnc).mean())
+    # the GNC judges plain stability: compare it with the plain eigenvalue labels
+    agree = float(((res.margin_eigen > 0.0) == res.stable_gnc).mean())
+    by = "" if requirement is None else f" with {requirement.describe()}"
     print(
-        f"wrote {path}: {res.ops.shape[0]} points ({n_st} stable by eigenvalues, "
+        f"wrote {path}: {res.ops.shape[0]} points ({n_st} stable{by} by eigenvalues, "
         f"GNC agreement {100 * agree:.2f} %) in {time.perf_counter() - t0:.1f} s",
         file=sys.stderr,
     )
@@ -502,13 +551,26 @@ def _cmd_train_region(args: argparse.Namespace) -> int:
     if args.config:
         input_file("--config", args.config)
     params = _params(args)
+    import dataclasses
+
     cfg = RegionTrainConfig.from_toml(args.config) if args.config else RegionTrainConfig()
     if args.seed is not None:
-        import dataclasses
-
         cfg = dataclasses.replace(cfg, seed=args.seed)
+    changes = {k: v for k, v in (("margin", args.margin), ("min_damping", args.min_damping),
+                                 ("grid_uncertainty", args.grid)) if v is not None}
+    if changes and not args.config:
+        # margins and grid ranges are eigenvalue statements: the paper's DNN1-GNC labels
+        # cannot express them, so its scan and DNN1 are skipped (a config may keep them)
+        changes["train_dnn1"] = False
+    cfg = RegionTrainConfig.from_dict({**cfg.to_dict(), **changes}) if changes else cfg
     t0 = time.perf_counter()
-    region = train_region(
+    if cfg.grid_uncertainty == "adaptive":
+        from cisopt.region import train_adaptive_region
+
+        train = train_adaptive_region
+    else:
+        train = train_region
+    region = train(
         cfg, params,
         log=lambda m: print(m, file=sys.stderr),
         progress_factory=_Progress,
@@ -641,7 +703,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--seed",
                   "gamma": "--gamma", "noise_sigma0": "--noise",
                   "learning_rate": "--learning-rate", "region_penalty": "--region-penalty",
-                  "system": "--system", "region": "--model", "p_only": "--p-only"}
+                  "system": "--system", "region": "--model", "p_only": "--p-only",
+                  "scenario": "--scenario", "knowledge": "--knowledge"}
 
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
@@ -654,7 +717,8 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
                           p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
                           learning_rate=args.learning_rate,
                           region_penalty=args.region_penalty, system=args.system,
-                          region=args.model)
+                          region=args.model, scenario=args.scenario,
+                          knowledge=args.knowledge)
     t0 = time.perf_counter()
     _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
@@ -671,7 +735,8 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 #: CompareConfig fields and the compare options that set them.
 _COMPARE_OPTIONS = {"controllers": "--controllers", "episodes": "--episodes", "seed": "--seed",
                     "backend": "--backend", "address": "--address", "n_jobs": "--jobs",
-                    "system": "--system", "region": "--model"}
+                    "system": "--system", "region": "--model", "scenario": "--scenario",
+                    "margin": "--margin"}
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -681,7 +746,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.config:
         input_file("--config", args.config)
     _check_model(args)
-    base = CompareConfig.from_toml(args.config) if args.config else CompareConfig()
+    # the scenario is set when the config is built: it picks the default controllers
+    first = {k: v for k, v in (("scenario", args.scenario), ("margin", args.margin))
+             if v is not None}
+    # (a TOML file's own errors name its fields; the flags are checked by argparse)
+    base = (CompareConfig.from_toml(args.config, **first) if args.config
+            else CompareConfig(**first))
     if args.quick:
         base = with_overrides(base, **QUICK)
     with _as_options(_COMPARE_OPTIONS):
@@ -693,7 +763,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         cfg = with_overrides(cfg, figures=False)
     print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
           f"{cfg.episode_steps} steps (seeds {cfg.seed}-{cfg.seed + cfg.episodes - 1}), "
-          f"backend {cfg.backend}", file=sys.stderr)
+          f"scenario {cfg.scenario}, backend {cfg.backend}", file=sys.stderr)
     t0 = time.perf_counter()
     res = compare(cfg, progress=_Progress("episodes"))
     files = res.save(args.output)
@@ -748,6 +818,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------- parser
 def _parser_compare(sub) -> None:
     from cisopt.benchmark import CONTROLLERS, DEFAULT_CONTROLLERS
+    from cisopt.envs import SCENARIOS
 
     p = sub.add_parser(
         "compare",
@@ -760,7 +831,14 @@ def _parser_compare(sub) -> None:
     )
     p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), metavar="NAME",
                    help=f"controllers to run, of: {', '.join(CONTROLLERS)} (default: the "
-                   f"{len(DEFAULT_CONTROLLERS)} built-ins)")
+                   f"{len(DEFAULT_CONTROLLERS)} of the nominal table; with another --scenario, "
+                   "the filters under an uncertain grid)")
+    p.add_argument("--scenario", choices=list(SCENARIOS),
+                   help="grid scenario: nominal (default), uncertain-grid (Lg, Rg drawn per "
+                   "episode), line-trip (the grid weakens by a step), drift (slow change)")
+    p.add_argument("--margin", type=_real_in(0.0, 1e4, hi_open=True, unit="1/s"),
+                   metavar="SIGMA", help="count executed points whose true margin -max "
+                   "Re(lambda) is below SIGMA 1/s (default 0: plain stability)")
     p.add_argument("--episodes", type=_INT, help="evaluation episodes (default 20)")
     p.add_argument("--seed", type=_INT, help="seed of episode 0 (default 1000)")
     p.add_argument("--output", default="compare-results",
@@ -815,8 +893,22 @@ def _parser_label(sub) -> None:
     p.add_argument("--tau", type=_TAU, help="threshold for --method dnn2, in (0, 1) (default: "
                    "the model's)")
     p.add_argument("--json", action="store_true", help="print a single point's result as JSON")
+    _add_requirement_options(p, damping=True)
     _add_param_option(p)
     p.set_defaults(func=_cmd_label)
+
+
+def _add_requirement_options(p: argparse.ArgumentParser, *, damping: bool) -> None:
+    """``--margin`` (and ``--min-damping``): eigenvalue labels by a StabilityRequirement."""
+    p.add_argument("--margin", type=_real_in(0.0, 1e4, hi_open=True, unit="1/s"),
+                   metavar="SIGMA",
+                   help="label stable only with every pole at Re(lambda) <= -SIGMA (1/s, in "
+                   "[0, 1e4); 0: plain stability); eigenvalue labels only (--method eigen)")
+    if damping:
+        p.add_argument("--min-damping", type=_real_in(0.0, 1.0, hi_open=True),
+                       metavar="ZETA",
+                       help="and every oscillatory pole with damping ratio -Re/|lambda| >= "
+                       "ZETA (in [0, 1)); adds a `damping` column; --method eigen only")
 
 
 def _parser_scan(sub) -> None:
@@ -841,6 +933,7 @@ def _parser_scan(sub) -> None:
                    help="how Zdq is obtained: analytic from the linear model (default, exact) "
                    "or two voltage injections into the closed system (the paper's "
                    "measurement; equal up to round-off)")
+    _add_requirement_options(p, damping=False)
     _add_param_option(p)
     _add_backend_options(p, default="serial", jobs_default=-1)
     p.set_defaults(func=_cmd_scan)
@@ -857,6 +950,16 @@ def _parser_train_region(sub) -> None:
     p.add_argument("--seed", type=_SEED,
                    help="seed of every random draw (overrides the config)")
     p.add_argument("--output", default="region.npz", help="output model file (default region.npz)")
+    p.add_argument("--margin", type=_real_in(0.0, 1e4, hi_open=True, unit="1/s"),
+                   metavar="SIGMA",
+                   help="label stable only with every pole at Re(lambda) <= -SIGMA (1/s); "
+                   "recorded in the model (overrides the config's margin)")
+    p.add_argument("--min-damping", type=_real_in(0.0, 1.0, hi_open=True), metavar="ZETA",
+                   help="and every oscillatory pole with damping ratio >= ZETA")
+    p.add_argument("--grid", choices=("none", "robust", "adaptive"),
+                   help="grid uncertainty: none (the nominal grid, default), robust (stable "
+                   "for every grid of the config's lg_range x rg_range, default 12-32 mH x "
+                   "0-0.5 Ohm) or adaptive (the grid inductance as a DNN2 input)")
     _add_param_option(p)
     p.set_defaults(func=_cmd_train_region)
 
@@ -942,6 +1045,14 @@ def _parser_train_agent(sub) -> None:
                    help="Adam learning rate (Table II: 1e-4)")
     _add_system_option(p)
     _add_model_option(p)
+    from cisopt.envs import FILTER_KNOWLEDGE, SCENARIOS
+
+    p.add_argument("--scenario", choices=list(SCENARIOS), default="nominal",
+                   help="grid scenario of the training episodes (default nominal)")
+    p.add_argument("--knowledge", choices=list(FILTER_KNOWLEDGE), default="nominal",
+                   help="what the safety filter knows of the grid: nominal (default), margin, "
+                   "robust, adaptive, informed (the true grid: a yardstick); the shipped "
+                   "region of that kind, or --model")
     p.add_argument("--region-penalty", type=_REAL, default=0.0,
                    help="weight of the region-aware actor-loss term (default 0: the paper's "
                    "loss; the shipped agents: 1)")

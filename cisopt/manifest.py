@@ -233,7 +233,8 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str,
+def read_hashed_npz(path: str | Path, header_key: str, *, schema: str | tuple[str, ...],
+                    what: str,
                     error: type[Exception], missing_error: type[Exception] | None = None,
                     old_schema_hint: str = "",
                     header_fields: tuple[str, ...] | None = None,
@@ -247,7 +248,8 @@ def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str
     naming the reason: not a file, not a readable ``.npz`` (truncated, flipped
     bytes, garbage, a member that is not an array, pickled data), a header
     that is not one JSON object, another ``schema`` (with ``old_schema_hint``,
-    what to do), content that does not match the recorded SHA-256, or (with
+    what to do; ``schema`` may be a tuple of the accepted ones), content that
+    does not match the recorded SHA-256, or (with
     ``header_fields``) a header without exactly those fields.
     """
     import numpy as np
@@ -288,9 +290,11 @@ def read_hashed_npz(path: str | Path, header_key: str, *, schema: str, what: str
     if not isinstance(header, dict):
         raise error(f"{name} is corrupted: its header is not a JSON object")
     found = header.get("schema")
-    if found != schema:
+    schemas = (schema,) if isinstance(schema, str) else tuple(schema)
+    if not isinstance(found, str) or found not in schemas:
+        wanted = " or ".join(repr(x) for x in schemas)
         raise error(f"{name} has schema {_one_line(repr(found), 60)}; this cisopt reads "
-                    f"{schema!r}{old_schema_hint}")
+                    f"{wanted}{old_schema_hint}")
     recorded = header.pop("sha256", None)
     if not isinstance(recorded, str):
         raise error(f"{name} is corrupted: its header records no SHA-256")

@@ -4,11 +4,20 @@
 (``import cisopt`` does it). The public API of the environment layer:
 :class:`ESSFrequencyEnv` and its parameters, the typed contract of what a
 filter may know (:class:`ConverterPort`, :class:`Measurement`), the
-:class:`SafetyFilter` and its :class:`FilterOutcome`.
+:class:`SafetyFilter` and its :class:`FilterOutcome`, and the grid scenarios
+(:class:`GridScenario`, :data:`SCENARIOS`) that move the true grid.
 """
 
 from __future__ import annotations
 
+from cisopt.envs.belief import (
+    GRID_BELIEFS,
+    EstimatedBelief,
+    GridBelief,
+    InformedBelief,
+    NominalBelief,
+    RangeBelief,
+)
 from cisopt.envs.ess_frequency import (
     VD_OBS_OFFSET,
     VD_OBS_SCALE,
@@ -18,17 +27,43 @@ from cisopt.envs.ess_frequency import (
     vd_from_obs,
 )
 from cisopt.envs.interface import ConverterPort, Measurement
-from cisopt.envs.wrappers import FilterOutcome, SafetyFilter
+from cisopt.envs.scenarios import (
+    SCENARIOS,
+    GridDrift,
+    GridScenario,
+    LineTrip,
+    NominalGrid,
+    UncertainGrid,
+    make_scenario,
+    register_scenario,
+)
+from cisopt.envs.wrappers import FILTER_KNOWLEDGE, FilterOutcome, SafetyFilter, make_filter
 
 __all__ = [
+    "FILTER_KNOWLEDGE",
+    "GRID_BELIEFS",
+    "make_filter",
+    "EstimatedBelief",
+    "GridBelief",
+    "InformedBelief",
+    "NominalBelief",
+    "RangeBelief",
     "ConverterPort",
     "ESSFrequencyEnv",
     "FilterOutcome",
     "FrequencyParams",
+    "GridDrift",
+    "GridScenario",
+    "LineTrip",
     "Measurement",
+    "NominalGrid",
+    "SCENARIOS",
     "SafetyFilter",
     "Scenario",
+    "UncertainGrid",
     "VD_OBS_OFFSET",
     "VD_OBS_SCALE",
+    "make_scenario",
+    "register_scenario",
     "vd_from_obs",
 ]

@@ -34,6 +34,19 @@ actually occurs after the action is computed again from the circuit with
 the executed action. No real root means voltage collapse: the episode
 terminates.
 
+*Grid scenarios.* The true grid (``Lg``, ``Rg``) behind the PCC may change
+while the converter's own knowledge (the nominal ``vsc``, its stability
+region, its measurements) stays nominal: ``scenario=`` names a
+:class:`~cisopt.envs.scenarios.GridScenario` (``nominal``, the default and a
+fixed grid; ``uncertain-grid``; ``line-trip``; ``drift``; or a plug-in of
+:data:`~cisopt.envs.scenarios.SCENARIOS`) drawing the grid of each decision
+step from ``grid_set`` (:data:`~cisopt.model.DEFAULT_GRID_SET`, 12-32 mH,
+0-0.5 Ohm). Step t's post-action vd, its eigenvalue truth and the source
+amplitude ``Vg(t)`` (through the Thevenin ratio ``k`` of that grid) use the
+true grid of step t; the vd measured for step t+1 uses the grid of step t+1,
+so a line trip between two steps shows in the next measurement, as on a
+real converter.
+
 Action (``Box(-1, 1, (2,))``; with ``p_only=True`` ``(1,)`` and Q = 0):
 
 =====  ==============================  ======================
@@ -66,19 +79,23 @@ evaluation); ``terminated`` on voltage collapse.
 ``info`` holds the executed action (W, var), the operating point before
 (measured vd, commanded currents) and after (the circuit's vd and the
 currents that P and Q then need), the DNN2 margin and the eigenvalue
-ground truth of the actual operating point, the within-step peak |df|, the
-SOC, and a flag for each violated constraint.
+ground truth of the actual operating point, the true grid ``(Lg, Rg)`` of
+the executed step, the within-step peak |df|, the SOC, and a flag for each
+violated constraint.
 
-All randomness (disturbances, grid-voltage profile, initial SOC) comes from
-``reset(seed=...)`` through ``self.np_random``.
+All randomness (disturbances, grid-voltage profile, initial SOC, and last
+the true grid) comes from ``reset(seed=...)`` through ``self.np_random``;
+the grid is drawn after everything else, so one seed gives the same
+disturbances, grid-voltage profile and initial SOC in every grid scenario.
 
 *What may be read.* A controller or filter uses the observation, the
 :class:`~cisopt.envs.interface.Measurement` of :meth:`ESSFrequencyEnv.measure`
 and the power conversion (:class:`~cisopt.envs.interface.ConverterPort`).
 The episode's hidden truth — :meth:`ESSFrequencyEnv.scenario` (the
-disturbances and grid voltage ahead) and :attr:`ESSFrequencyEnv.network`
-(the true grid's Thevenin equivalent) — is public only for the clairvoyant
-MPC bound and for tests.
+disturbances, grid voltage and true grid ahead), :attr:`ESSFrequencyEnv.network`
+(the present true grid's Thevenin equivalent) and :attr:`ESSFrequencyEnv.grid`
+(the present true ``(Lg, Rg)``) — is public only for the clairvoyant MPC
+bound, the *informed* yardstick filter and tests.
 """
 
 from __future__ import annotations
@@ -92,9 +109,12 @@ import numpy as np
 from gymnasium import spaces
 
 from cisopt.envs.interface import Measurement
+from cisopt.envs.scenarios import SCENARIOS, GridScenario, make_scenario
 from cisopt.errors import InvalidOperatingPointError, InvalidParameterError, did_you_mean
 from cisopt.model import (
+    DEFAULT_GRID_SET,
     GridFollowingVSC,
+    GridSet,
     OperatingLimits,
     Thevenin,
     VSCParams,
@@ -208,28 +228,52 @@ class Scenario:
             ``episode_steps + 1`` values.
         vg: Thevenin source amplitude behind the network per decision step (V).
         soc0: Initial state of charge.
+        lg: True grid inductance per decision step (H).
+        rg: True grid resistance per decision step (Ohm).
     """
 
     dp: np.ndarray
     vg: np.ndarray
     soc0: float
+    lg: np.ndarray
+    rg: np.ndarray
 
 
 class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
     """ESS frequency support with converter-grid interaction stability (see module doc).
 
+    *What may be read.* A causal controller or filter reads the observation,
+    :meth:`measure` and the power conversion. The true grid —
+    :attr:`grid`, :attr:`network`, ``scenario().lg / .rg`` and
+    ``info["grid"]`` — is hidden truth, public only for the clairvoyant MPC,
+    the *informed* yardstick filter and tests.
+
     Args:
         params: Frequency and disturbance parameters.
-        vsc: Converter and grid parameters (ground truth and Lg).
+        vsc: The nominal converter and grid parameters: what the converter
+            knows, and the true system too except for the grid (``Lg``,
+            ``Rg``), which ``scenario`` sets.
         limits: Operating limits and battery (Pmax, Qmax, imax, SOC, vd range, dt).
         region: The learned stability region for the observed margin.
         p_only: Act on P only (Q = 0).
+        scenario: How the true grid moves: a name of
+            :data:`~cisopt.envs.scenarios.SCENARIOS` (``"nominal"``: the
+            nominal grid of ``vsc`` every step, today's fixed grid) or a
+            :class:`~cisopt.envs.scenarios.GridScenario` instance.
+        grid_set: The box of grids the scenario draws from (default
+            :data:`~cisopt.model.DEFAULT_GRID_SET`); it need not contain the
+            nominal grid.
 
     Example:
         >>> env = ESSFrequencyEnv()
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape, env.action_space.shape
         ((6,), (2,))
+        >>> env = ESSFrequencyEnv(scenario="line-trip")
+        >>> _ = env.reset(seed=0)
+        >>> lg = env.scenario().lg
+        >>> int((lg[1:] != lg[:-1]).sum())  # one trip: the grid weakens once
+        1
     """
 
     metadata = {"render_modes": []}
@@ -241,6 +285,8 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         limits: OperatingLimits | None = None,
         region: StabilityRegion | None = None,
         p_only: bool = False,
+        scenario: str | GridScenario = "nominal",
+        grid_set: GridSet | None = None,
         **overrides: Any,
     ) -> None:
         super().__init__()
@@ -261,9 +307,28 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self.limits = limits or OperatingLimits()
         self.region = region or load_default_region(self.vsc)
         self.p_only = bool(p_only)
+        if isinstance(scenario, str):
+            self._grid_scenario = make_scenario(scenario)
+        elif isinstance(scenario, GridScenario):
+            self._grid_scenario = scenario
+        else:
+            raise InvalidParameterError(
+                "scenario must be a grid scenario name (one of "
+                f"{', '.join(SCENARIOS)}) or a GridScenario instance; got {scenario!r}")
+        if grid_set is None:
+            grid_set = DEFAULT_GRID_SET
+        if not isinstance(grid_set, GridSet):
+            raise InvalidParameterError(
+                f"grid_set must be a cisopt.model.GridSet (an Lg/Rg box); got {grid_set!r}")
+        self.grid_set = grid_set
+        # the nominal system's model and network seen from the PCC (reactance or Thevenin
+        # impedance, source ratio); the true grid of each step comes from the scenario
         self._model = GridFollowingVSC(self.vsc)
-        # the true network seen from the PCC: reactance or Thevenin impedance, source ratio
         self._network = grid_thevenin(self.vsc)
+        self._nominal_grid = (float(self.vsc.Lg), float(self.vsc.Rg))
+        #: (Lg, Rg) -> (Thevenin, GridFollowingVSC) of the true systems of this episode
+        self._grids: dict[tuple[float, float], tuple[Thevenin, GridFollowingVSC]] = {
+            self._nominal_grid: (self._network, self._model)}
         self.action_space = spaces.Box(-1.0, 1.0, (1 if self.p_only else 2,), dtype=np.float32)
         self.observation_space = spaces.Box(-10.0, 10.0, (6,), dtype=np.float32)
         self._t = 0
@@ -341,22 +406,57 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------ hidden truth
     @property
     def network(self) -> Thevenin:
-        """The true network's Thevenin equivalent (hidden truth: not for causal filters)."""
-        return self._network
+        """The present true network's Thevenin equivalent (hidden truth: not for causal filters).
+
+        The grid of the step about to be executed (after the last step: of
+        the last measurement); the nominal network before the first ``reset``.
+        """
+        return self._system(self._t)[0] if hasattr(self, "_lg_seq") else self._network
+
+    @property
+    def grid(self) -> tuple[float, float]:
+        """The present true grid ``(Lg, Rg)`` (H, Ohm) of :attr:`network` (hidden truth)."""
+        if not hasattr(self, "_lg_seq"):
+            return self._nominal_grid
+        return self._grid_at(self._t)
+
+    @property
+    def scenario_name(self) -> str:
+        """Name of the grid scenario (``"nominal"``, ``"line-trip"``, ...)."""
+        return self._grid_scenario.name
+
+    @property
+    def grid_scenario(self) -> GridScenario:
+        """The grid scenario drawing the true grid at each ``reset``."""
+        return self._grid_scenario
 
     def scenario(self) -> Scenario:
-        """The whole episode's disturbances and grid voltage (hidden truth, clairvoyant use)."""
+        """The whole episode's disturbances, grid voltage and true grid (hidden truth)."""
         if not hasattr(self, "_dp_seq"):
             raise gym.error.ResetNeeded("call reset() before scenario(): no episode drawn yet")
         n = len(self._dp_seq)
         return Scenario(dp=self._dp_seq.copy(), vg=np.array([self._vg(t) for t in range(n)]),
-                        soc0=self._soc0)
+                        soc0=self._soc0, lg=self._lg_seq.copy(), rg=self._rg_seq.copy())
 
     # ------------------------------------------------ internals
+    def _grid_at(self, t: int) -> tuple[float, float]:
+        """The true ``(Lg, Rg)`` of decision step ``t``."""
+        t = min(t, len(self._lg_seq) - 1)
+        return float(self._lg_seq[t]), float(self._rg_seq[t])
+
+    def _system(self, t: int) -> tuple[Thevenin, GridFollowingVSC]:
+        """Thevenin equivalent and small-signal model of the true system of step ``t``."""
+        key = self._grid_at(t)
+        sys_ = self._grids.get(key)
+        if sys_ is None:
+            params = self.grid_set.params_for(self.vsc, *key)
+            sys_ = self._grids[key] = (grid_thevenin(params), GridFollowingVSC(params))
+        return sys_
+
     def _vg(self, t: int) -> float:
-        """Amplitude of the source behind the network's Thevenin impedance (V)."""
+        """Amplitude of the source behind step ``t``'s true Thevenin impedance (V)."""
         p = self.params
-        return self._network.k * p.vg_nominal * (
+        return self._system(t)[0].k * p.vg_nominal * (
             1.0 + p.vg_swing * math.sin(2 * math.pi * t / p.vg_period_steps + self._vg_phase)
             + self._vg_noise[min(t, len(self._vg_noise) - 1)]
         )
@@ -383,7 +483,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode: draw the disturbances, the voltage profile and the SOC."""
+        """Start an episode: draw the disturbances, the voltage profile, the SOC, then the grid."""
         super().reset(seed=seed)
         p = self.params
         rng = self.np_random
@@ -403,13 +503,22 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         self._vg_noise = p.vg_noise * rng.standard_normal(n)
         self._soc = float(rng.uniform(*p.soc_init))
         self._soc0 = self._soc
+        # the true grid last, so the draws above are the same in every scenario
+        self._lg_seq, self._rg_seq = self._grid_scenario.draw(rng, n, self.vsc, self.grid_set)
+        # keep the systems of this episode's grids (and the nominal one) only
+        keys = set(zip(self._lg_seq.tolist(), self._rg_seq.tolist(), strict=True))
+        self._grids = {k: v for k, v in self._grids.items()
+                       if k in keys or k == self._nominal_grid}
         self._t = 0
         self._running = True
         self._df = 0.0
         self._p = 0.0
         self._q = 0.0
         self._dp = float(self._dp_seq[0])
-        vd = self._network.pcc_voltage(self._vg(0), 0.0, 0.0)
+        vd = self._system(0)[0].pcc_voltage(self._vg(0), 0.0, 0.0)
+        if vd is None:  # only a non-positive source amplitude does this
+            raise InvalidParameterError(
+                f"no PCC voltage at zero injection: source amplitude {self._vg(0)!r} V")
         self._vd = float(vd)
         return self._obs(), {"dp": self._dp, "vd": self._vd, "soc": self._soc}
 
@@ -425,8 +534,10 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         soc_violation = P != P_cmd
         Q = Q_cmd
         # --- the operating point that actually occurs
+        grid = self._grid_at(self._t)
+        network, model = self._system(self._t)
         vg = self._vg(self._t)
-        vd_after = self._network.pcc_voltage(vg, P, Q)
+        vd_after = network.pcc_voltage(vg, P, Q)
         collapse = vd_after is None
         if collapse:
             vd_after = float("nan")
@@ -434,7 +545,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
             truly_stable, true_margin, margin_hat = False, float("-inf"), float("-inf")
         else:
             actual_op = operating_point(vd_after, P, Q)
-            truth = eigen_stability(actual_op, model=self._model)
+            truth = eigen_stability(actual_op, model=model)
             truly_stable, true_margin = bool(truth.stable[0]), float(truth.margin[0])
             margin_hat = self._margin(vd_after, P, Q)
         # --- frequency within the step (eq. 2, sub-stepped)
@@ -469,6 +580,7 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
             "vd_before": vd_before,
             "vd_after": vd_after,
             "vg": vg,
+            "grid": grid,
             "margin_hat": margin_hat,
             "truly_stable": truly_stable,
             "true_margin": true_margin,
@@ -489,8 +601,9 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         }
         if not collapse:
             self._dp = float(self._dp_seq[min(self._t, len(self._dp_seq) - 1)])
-            # what the converter measures next: the new grid voltage, this injection
-            vd_meas = self._network.pcc_voltage(self._vg(self._t), P, Q)
+            # what the converter measures next: the next step's grid and grid voltage,
+            # this injection (a line trip between the steps shows here already)
+            vd_meas = self._system(self._t)[0].pcc_voltage(self._vg(self._t), P, Q)
             if vd_meas is None:
                 collapse = True
                 info["violations"]["voltage_collapse"] = True

@@ -21,6 +21,15 @@ projector's region was trained for (``projector.region.params``), from
 which it takes its estimate of the grid (:func:`cisopt.model.grid_thevenin`).
 It never reads the environment's hidden state.
 
+**What it believes about the grid** (``grid=``, a
+:class:`~cisopt.envs.belief.GridBelief`; default ``nominal``): the grids its
+voltage guard must be safe for, and, for a grid-adaptive filter, the region
+the projector uses at this step. ``range`` checks every corner of a grid
+box (the robust filter), ``estimate`` its own online estimate with its
+confidence interval (the adaptive filter), ``informed`` the true grid (a
+yardstick given the hidden truth, named so). The guard below runs through
+*each* believed grid and must pass for all.
+
 **Voltage guard** (``voltage_guard=True``, default). The paper's A_op bounds
 the *measured* vd, but on this weak grid the action itself moves vd through
 ``Lg`` - far enough to leave ``[v_min, v_max]`` or to collapse the PCC voltage.
@@ -55,12 +64,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from cisopt.envs.belief import GridBelief, NominalBelief
 from cisopt.envs.interface import ConverterPort, Measurement
 from cisopt.errors import InvalidParameterError
 from cisopt.model import Thevenin, VSCParams, grid_thevenin, operating_point
 from cisopt.projection import Projector, Status, make_projector
 
-__all__ = ["SafetyFilter", "FilterOutcome"]
+__all__ = ["SafetyFilter", "FilterOutcome", "make_filter", "FILTER_KNOWLEDGE"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +96,8 @@ class FilterOutcome:
         reason: Why a fallback or infeasibility happened ('' otherwise).
         method: Name of the projector.
         measurement: What the filter measured before acting.
+        grid: What the filter's grid belief held at this step (e.g. its
+            estimate ``lg_estimate`` and interval ``lg_low``, ``lg_high``, H).
     """
 
     status: Status
@@ -101,6 +113,7 @@ class FilterOutcome:
     reason: str
     method: str
     measurement: Measurement
+    grid: dict[str, float] = field(default_factory=dict)
 
     @property
     def status_name(self) -> str:
@@ -145,6 +158,8 @@ class SafetyFilter(gym.Wrapper):
             DNN2 filters, 1/s for the oracle).
         nominal: Nominal system parameters the guard's grid estimate comes
             from (default: those the projector's region was trained for).
+        grid: The filter's :class:`~cisopt.envs.belief.GridBelief` (default:
+            the nominal grid).
         **options: Options for :func:`~cisopt.projection.make_projector`.
 
     Example:
@@ -159,7 +174,7 @@ class SafetyFilter(gym.Wrapper):
     def __init__(self, env: gym.Env, projector: Projector | str, *,
                  voltage_guard: bool = True, vg_margin: float = 0.08, vg_drift: float = 0.03,
                  logit_margin: float = 1e-4, nominal: VSCParams | None = None,
-                 **options: Any) -> None:
+                 grid: GridBelief | None = None, **options: Any) -> None:
         super().__init__(env)
         port = env.unwrapped
         if not isinstance(port, ConverterPort):
@@ -184,15 +199,20 @@ class SafetyFilter(gym.Wrapper):
                 f"the projector's limits {projector.limits} differ from the environment's "
                 f"{port.limits}; build the projector with limits=env.limits (or pass its name)")
         self.projector = projector
-        #: The grid the guard assumes: the nominal system's Thevenin equivalent.
-        self.nominal_network: Thevenin = grid_thevenin(
-            nominal if nominal is not None else projector.region.params)
+        nominal = nominal if nominal is not None else projector.region.params
+        #: The nominal system's Thevenin equivalent (what the ``nominal`` belief assumes).
+        self.nominal_network: Thevenin = grid_thevenin(nominal)
+        if grid is not None and not isinstance(grid, GridBelief):
+            raise InvalidParameterError(f"grid must be a GridBelief; got {type(grid).__name__}")
+        #: The filter's belief about the grid.
+        self.grid: GridBelief = grid if grid is not None else NominalBelief(nominal)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the environment, and the projector's state if it keeps any (``reset()``)."""
         reset = getattr(self.projector, "reset", None)
         if callable(reset):
             reset()
+        self.grid.reset()
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action):
@@ -201,6 +221,10 @@ class SafetyFilter(gym.Wrapper):
         P, Q = port.action_to_power(action)
         m = port.measure()
         t0 = time.perf_counter()
+        self.grid.update(m)
+        region = self.grid.region()
+        if region is not None:
+            self.projector.use_region(region)
         res = self.projector.project([(P, Q)], m.vd, soc=m.soc)
         executed = (float(res.action[0, 0]), float(res.action[0, 1]))
         proj_status = Status(int(res.status[0]))
@@ -218,7 +242,7 @@ class SafetyFilter(gym.Wrapper):
             distance=distance, evals=int(res.evals[0]), iterations=int(res.iterations[0]),
             projector_time=res.wall_time, filter_time=time.perf_counter() - t0,
             guard_scale=scale, reason=res.reason[0], method=self.projector.name,
-            measurement=m)
+            measurement=m, grid=self.grid.info())
         applied = port.power_to_action(*executed)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info["projection"] = outcome
@@ -226,9 +250,9 @@ class SafetyFilter(gym.Wrapper):
         info["action_applied"] = applied
         return obs, reward, terminated, truncated, info
 
-    def _post_action_ok(self, vg: float, P: float, Q: float) -> bool:
+    def _post_action_ok(self, net: Thevenin, vg: float, P: float, Q: float) -> bool:
         lim = self.projector.limits
-        vd = self.nominal_network.pcc_voltage(vg, P, Q)
+        vd = net.pcc_voltage(vg, P, Q)
         if vd is None or not (lim.v_min <= vd <= lim.v_max):
             return False
         op = operating_point(vd, P, Q)
@@ -243,26 +267,31 @@ class SafetyFilter(gym.Wrapper):
         return bool(self.projector.stability_margin(v, i)[0] >= self.logit_margin)
 
     def _guard(self, m: Measurement, executed: tuple[float, float]) -> float:
-        """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible."""
-        net = self.nominal_network
-        # Thevenin source amplitude from the measurement: vg' = |vd - Z (P + j Q) / vd|
-        vg = net.source_from_measurement(m.vd, m.p, m.q)
+        """Largest scale in [0, 1] (by bisection) keeping the post-action point admissible.
+
+        Admissible through every grid of the belief: for each, the Thevenin
+        source implied by the measurement, ``vg' = |vd - Z (P + j Q) / vd|``,
+        then the post-action point through that grid.
+        """
+        nets = [(net, net.source_from_measurement(m.vd, m.p, m.q))
+                for net in self.grid.networks()]
         P, Q = executed
         lim = self.projector.limits
 
         def ok(p: float, q: float) -> bool:
             # checked as executed: after the float32 round trip of the action
             p, q = self._port.as_executed(p, q)
-            # still solvable if the grid voltage sags by vg_margin (closed form, cheap)
-            if net.pcc_voltage(vg * (1.0 - self.vg_margin), p, q) is None:
-                return False
-            # the next measurement stays in range if the grid voltage drifts by vg_drift
-            hi = net.pcc_voltage(vg * (1.0 + self.vg_drift), p, q)
-            lo = net.pcc_voltage(vg * (1.0 - self.vg_drift), p, q)
-            if hi is None or hi > lim.v_max or lo is None or lo < lim.v_min:
-                return False
-            # admissible now: voltage range, current limit, stability (one model call, last)
-            return self._post_action_ok(vg, p, q)
+            for net, vg in nets:
+                # still solvable if the grid voltage sags by vg_margin (closed form, cheap)
+                if net.pcc_voltage(vg * (1.0 - self.vg_margin), p, q) is None:
+                    return False
+                # the next measurement stays in range if the grid voltage drifts by vg_drift
+                hi = net.pcc_voltage(vg * (1.0 + self.vg_drift), p, q)
+                lo = net.pcc_voltage(vg * (1.0 - self.vg_drift), p, q)
+                if hi is None or hi > lim.v_max or lo is None or lo < lim.v_min:
+                    return False
+            # admissible now through every grid: voltage range, current limit, stability
+            return all(self._post_action_ok(net, vg, p, q) for net, vg in nets)
 
         if ok(P, Q):
             return 1.0
@@ -276,3 +305,86 @@ class SafetyFilter(gym.Wrapper):
             else:
                 hi = mid
         return lo
+
+
+#: What a filter knows about the grid, by name: ``(shipped region kind, grid belief)``.
+#: ``informed`` is the yardstick given the true grid (hidden truth).
+FILTER_KNOWLEDGE: dict[str, tuple[str, str]] = {
+    "nominal": ("nominal", "nominal"),
+    "margin": ("margin", "nominal"),
+    "robust": ("robust", "range"),
+    "adaptive": ("adaptive", "estimate"),
+    "informed": ("adaptive", "informed"),
+}
+
+
+def make_filter(env: gym.Env, projector: str = "bisection", *, knowledge: str = "nominal",
+                region: Any = None, **options: Any) -> SafetyFilter:
+    """A :class:`SafetyFilter` with the knowledge of the grid named ``knowledge``.
+
+    ====================  =================================  =========================
+    ``knowledge``         region                             grid belief
+    ====================  =================================  =========================
+    ``nominal``           the environment's (nominal) region  the nominal grid
+    ``margin``            ``region_margin.npz`` (stable with  the nominal grid
+                          a decay-rate margin)
+    ``robust``            ``region_robust.npz`` (stable for   every grid of its range
+                          every grid of the range)           (:class:`RangeBelief`)
+    ``adaptive``          ``region_adaptive.npz`` (Lg input)  its own estimate
+                                                             (:class:`EstimatedBelief`)
+    ``informed``          ``region_adaptive.npz``             the TRUE grid (hidden
+                                                             truth: a yardstick)
+    ====================  =================================  =========================
+
+    ``region`` replaces the shipped file of that kind (a
+    :class:`~cisopt.region.StabilityRegion`, a
+    :class:`~cisopt.region.GridAdaptiveRegion` for ``adaptive`` / ``informed``,
+    or a path). Options go to :class:`SafetyFilter` / the projector.
+    """
+    from cisopt.envs.belief import EstimatedBelief, InformedBelief, RangeBelief
+    from cisopt.model import GridSet
+    from cisopt.region import (
+        GridAdaptiveRegion,
+        StabilityRegion,
+        default_region_path,
+        load_region,
+    )
+
+    if knowledge not in FILTER_KNOWLEDGE:
+        from cisopt.errors import did_you_mean
+
+        raise InvalidParameterError(
+            f"knowledge must be one of {', '.join(FILTER_KNOWLEDGE)}; got {knowledge!r}"
+            + did_you_mean(str(knowledge), list(FILTER_KNOWLEDGE)))
+    port = env.unwrapped
+    kind, belief = FILTER_KNOWLEDGE[knowledge]
+    if region is None:
+        region = getattr(port, "region", None) if kind == "nominal" else \
+            load_region(default_region_path(kind=kind))
+    elif not isinstance(region, (StabilityRegion, GridAdaptiveRegion)):
+        region = load_region(region)
+    nominal = options.pop("nominal", None)
+    if isinstance(region, GridAdaptiveRegion):
+        adaptive = region
+        nominal = nominal or adaptive.params
+        if belief == "estimate":
+            grid = EstimatedBelief(nominal, adaptive)
+        elif belief == "informed":
+            grid = InformedBelief(nominal, adaptive, lambda: port.grid)
+        else:
+            raise InvalidParameterError(f"knowledge {knowledge!r} takes a StabilityRegion, "
+                                        "not a grid-adaptive one")
+        region = grid.region()
+    else:
+        if belief in ("estimate", "informed"):
+            raise InvalidParameterError(
+                f"knowledge {knowledge!r} needs a grid-adaptive region (trained with "
+                f"`cisopt train-region --grid adaptive`); got a {type(region).__name__}")
+        nominal = nominal or region.params
+        grid = None
+        if belief == "range":
+            gt = region.metadata.get("ground_truth", {}).get("grids")
+            grids = GridSet.from_dict(gt) if isinstance(gt, dict) and "lg_min" in gt \
+                else GridSet()
+            grid = RangeBelief(nominal, grids)
+    return SafetyFilter(env, projector, region=region, nominal=nominal, grid=grid, **options)

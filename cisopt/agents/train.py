@@ -60,6 +60,13 @@ class AgentConfig:
         system: Benchmark system preset (:mod:`cisopt.model.systems`) of the
             environment (its ground truth, grid and region model).
         region: Region model file for ``system`` (default: the one shipped).
+        scenario: Grid scenario of the training episodes
+            (:data:`cisopt.envs.SCENARIOS`: ``nominal``, ``uncertain-grid``,
+            ``line-trip``, ``drift``).
+        knowledge: What the safety filter knows of the grid
+            (:data:`cisopt.envs.FILTER_KNOWLEDGE`: ``nominal``, ``margin``,
+            ``robust``, ``adaptive``, ``informed``); with ``region`` set, that
+            file replaces the shipped region of the kind.
     """
 
     projector: str = "bisection"
@@ -77,10 +84,18 @@ class AgentConfig:
     region_penalty: float = 0.0
     system: str = "paper"
     region: str | None = None
+    scenario: str = "nominal"
+    knowledge: str = "nominal"
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
+        from cisopt.envs import FILTER_KNOWLEDGE, SCENARIOS
         from cisopt.model import SYSTEMS
+
+        set_ = object.__setattr__
+        set_(self, "scenario", choice("scenario", self.scenario, SCENARIOS, ignore_case=True))
+        set_(self, "knowledge", choice("knowledge", self.knowledge, FILTER_KNOWLEDGE,
+                                       ignore_case=True))
 
         set_ = object.__setattr__
         set_(self, "projector", choice("projector", self.projector, PROJECTORS,
@@ -111,15 +126,20 @@ class AgentConfig:
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
     """The environment an agent trains in: filtered unless ``projector == "none"``."""
-    from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+    from cisopt.envs import ESSFrequencyEnv, make_filter
     from cisopt.model import system_params
     from cisopt.region import StabilityRegion
 
     params = system_params(config.system)
-    if config.region is not None:
+    nominal_kind = config.knowledge == "nominal"
+    if config.region is not None and nominal_kind:
         env_kwargs.setdefault("region", StabilityRegion.load(config.region, params))
+    env_kwargs.setdefault("scenario", config.scenario)
     env = ESSFrequencyEnv(p_only=config.p_only, vsc=params, **env_kwargs)
-    return env if config.projector == "none" else SafetyFilter(env, config.projector)
+    if config.projector == "none":
+        return env
+    return make_filter(env, config.projector, knowledge=config.knowledge,
+                       region=None if nominal_kind else config.region)
 
 
 def build_agent(config: AgentConfig, env) -> SafeTD3:
@@ -128,7 +148,10 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
     penalty = None
     if config.region_penalty > 0 and config.projector != "none":
         base = env.unwrapped
-        penalty = RegionPenalty(base.region, base.limits, weight=config.region_penalty,
+        # the region the filter projects onto (robust, margin: not the environment's nominal one)
+        proj = getattr(env, "projector", None)
+        region = proj.region if proj is not None else base.region
+        penalty = RegionPenalty(region, base.limits, weight=config.region_penalty,
                                 stability=PROJECTORS[config.projector].guarantee
                                 .enforces_stability)
     return SafeTD3(

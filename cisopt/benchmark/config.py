@@ -24,10 +24,24 @@ from cisopt.validate import (
     string,
 )
 
-__all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "QUICK", "with_overrides", "system_and_region"]
+__all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "UNCERTAINTY_CONTROLLERS", "QUICK",
+           "with_overrides", "system_and_region", "default_controllers"]
 
-#: The built-in controllers, in table order: what a run without ``controllers`` runs.
-DEFAULT_CONTROLLERS: tuple[str, ...] = CONTROLLERS.builtins
+#: What a run of the ``nominal`` scenario without ``controllers`` runs, in table order.
+DEFAULT_CONTROLLERS: tuple[str, ...] = (
+    "no-ess", "droop", "droop+bisection", "td3-limits", "safe-td3-bisection", "safe-td3-nlp",
+    "safe-td3-qp", "safe-td3-oracle", "mpc")
+#: What a run of another scenario (an uncertain grid) without ``controllers`` runs.
+UNCERTAINTY_CONTROLLERS: tuple[str, ...] = (
+    "no-ess", "droop", "droop+bisection", "droop+margin", "droop+robust", "droop+adaptive",
+    "droop+informed", "td3-limits", "td3-limits-ug", "safe-td3-bisection",
+    "safe-td3-robust+nominal", "safe-td3-robust", "safe-td3-robust+adaptive",
+    "safe-td3-robust+informed", "mpc")
+
+
+def default_controllers(scenario: str) -> tuple[str, ...]:
+    """The controllers a run of ``scenario`` compares when none are named."""
+    return DEFAULT_CONTROLLERS if scenario == "nominal" else UNCERTAINTY_CONTROLLERS
 
 #: What ``--quick`` / :meth:`CompareConfig.quick` change: 2 episodes of 10 steps.
 QUICK: dict[str, int] = {"episodes": 2, "episode_steps": 10}
@@ -55,13 +69,18 @@ class CompareConfig:
         system: Benchmark system preset (:data:`cisopt.model.SYSTEMS`) the
             episodes run on: its ground truth, its Thevenin grid, its region
             model, and the figures drawn from them.
+        scenario: Grid scenario of the episodes (:data:`cisopt.envs.SCENARIOS`:
+            ``nominal``, ``uncertain-grid``, ``line-trip``, ``drift``); the
+            frequency disturbances of a seed are the same in every scenario.
+        margin: Stability margin ``sigma`` (1/s) the executed points are
+            counted against (``steps_below_margin``); 0: plain stability.
         region: Region model file for ``system`` (default: the one shipped for
             it). Agents are those shipped for ``system`` where there are
             any, else the paper's, unless ``agents`` names others; the
             manifest records where each was trained (``trained_on``).
     """
 
-    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
+    controllers: tuple[str, ...] | None = None
     episodes: int = 20
     seed: int = 1000
     episode_steps: int = 50
@@ -74,10 +93,18 @@ class CompareConfig:
     figures: bool = True
     system: str = "paper"
     region: str | None = None
+    scenario: str = "nominal"
+    margin: float = 0.0
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
+        from cisopt.envs import SCENARIOS
+
         set_ = object.__setattr__
+        set_(self, "scenario", choice("scenario", self.scenario, SCENARIOS, ignore_case=True))
+        set_(self, "margin", finite_in_range("margin", self.margin, 0.0, 1e4, unit="1/s"))
+        if self.controllers is None:
+            set_(self, "controllers", default_controllers(self.scenario))
         controllers = self.controllers
         if isinstance(controllers, str) or not isinstance(controllers, (tuple, list)):
             raise InvalidParameterError(

@@ -16,6 +16,17 @@ name                   controller                               filter
                        the episode's hidden truth)
 =====================  =======================================  ============
 
+Under an uncertain grid (``cisopt compare --scenario NAME``), the filters
+differ in what they know of the grid (``knowledge``,
+:data:`cisopt.envs.FILTER_KNOWLEDGE`): ``nominal`` (the shipped region and
+grid), ``margin`` (a region with a decay-rate margin), ``robust`` (stable
+for every grid of the range), ``adaptive`` (its own grid estimate) and
+``informed`` (given the TRUE grid: a yardstick, not a converter's filter).
+``droop+<knowledge>`` puts the droop behind each, ``safe-td3-robust`` is
+Safe-TD3 trained on ``uncertain-grid`` behind the robust filter (run behind
+each knowledge as ``safe-td3-robust+<knowledge>``), ``td3-limits-ug`` TD3
+trained on ``uncertain-grid`` with the operating limits only.
+
 A third-party package adds a controller through the entry-point group
 ``cisopt.controllers`` (:mod:`cisopt.registry`): the entry point names a
 :class:`ControllerSpec`, or a :class:`~cisopt.baselines.Controller`
@@ -50,12 +61,23 @@ class ControllerSpec:
         projector: Registered projector of its safety filter (None: unfiltered).
         agent: Name of the trained agent it loads (agent controllers only).
         description: One line for tables and ``--help``.
+        knowledge: What its filter knows of the grid
+            (:data:`cisopt.envs.FILTER_KNOWLEDGE`; ``informed`` reads the truth).
     """
 
     factory: Callable[[dict[str, Any], ControllerSpec], Controller]
     projector: str | None = None
     agent: str | None = None
     description: str = ""
+    knowledge: str = "nominal"
+
+    @property
+    def filter_name(self) -> str:
+        """``<projector>`` or ``<projector>/<knowledge>`` (``none`` unfiltered), for tables."""
+        if not self.projector:
+            return "none"
+        return self.projector if self.knowledge == "nominal" else \
+            f"{self.projector}/{self.knowledge}"
 
 
 def policy_path(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
@@ -120,6 +142,20 @@ for _name, _spec in (
                                        "the bisection agent behind the eigenvalue oracle")),
     ("mpc", ControllerSpec(_mpc, description="clairvoyant MPC (lower bound; given the "
                                             "episode's hidden truth)")),
+    *((f"droop+{k}", ControllerSpec(_droop, "bisection", knowledge=k,
+                                    description=f"the droop behind the {k} bisection filter"
+                                    + (" (given the true grid)" if k == "informed" else "")))
+      for k in ("margin", "robust", "adaptive", "informed")),
+    ("td3-limits-ug", ControllerSpec(_agent, "limits", "td3-limits-ug",
+                                     "TD3 trained on uncertain-grid, operating limits only")),
+    ("safe-td3-robust", ControllerSpec(_agent, "bisection", "safe-td3-robust",
+                                       "Safe-TD3 trained on uncertain-grid behind the robust "
+                                       "filter", knowledge="robust")),
+    *((f"safe-td3-robust+{k}", ControllerSpec(
+        _agent, "bisection", "safe-td3-robust",
+        f"the robust-trained Safe-TD3 behind the {k} filter"
+        + (" (given the true grid)" if k == "informed" else ""), knowledge=k))
+      for k in ("nominal", "adaptive", "informed")),
 ):
     CONTROLLERS.register(_name, _spec)
 del _name, _spec

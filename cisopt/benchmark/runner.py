@@ -25,7 +25,7 @@ from cisopt.benchmark.config import CompareConfig, system_and_region
 from cisopt.benchmark.controllers import CONTROLLERS, make_controller, policy_path
 from cisopt.benchmark.output import CompareResult
 from cisopt.benchmark.summary import summarize
-from cisopt.envs import ESSFrequencyEnv, SafetyFilter
+from cisopt.envs import ESSFrequencyEnv, make_filter
 from cisopt.errors import InvalidParameterError
 from cisopt.manifest import build_manifest
 from cisopt.parallel import check_backend, map_cells
@@ -42,8 +42,10 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
     """
     spec = CONTROLLERS.get_or_raise(controller, "controllers")
     params, region = system_and_region(cfg)
-    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region)
-    env = SafetyFilter(base, spec.projector) if spec.projector else base
+    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
+                           scenario=cfg.get("scenario", "nominal"))
+    env = make_filter(base, spec.projector, knowledge=spec.knowledge) if spec.projector \
+        else base
     ctrl = make_controller(controller, cfg)
     seed = cfg["seed"] + episode
     obs, _ = env.reset(seed=seed)
@@ -62,6 +64,8 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
         P, Q = (float(x) for x in info["action_executed"])
         op = info["op_after"]
         vd_after = float(info["vd_after"])
+        lg_true, rg_true = (float(x) for x in info["grid"])
+        belief = out.grid if out is not None else {}
         rows.append({
             "controller": controller, "episode": episode, "seed": seed, "step": step,
             "dp": float(dp), "df": float(info["df"]), "df_peak": float(info["df_peak"]),
@@ -87,6 +91,10 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
             "violation_soc": bool(info["violations"]["soc"]),
             "violation_current": bool(info["violations"]["current_limit"]),
             "violation_voltage": bool(info["violations"]["voltage"]),
+            "lg_true": lg_true, "rg_true": rg_true,
+            "lg_estimate": float(belief.get("lg_estimate", math.nan)),
+            "lg_low": float(belief.get("lg_low", math.nan)),
+            "lg_high": float(belief.get("lg_high", math.nan)),
         })
         if episode == 0:
             traces.append(np.asarray(info["df_trajectory"], dtype=float))
@@ -123,7 +131,7 @@ def compare(config: CompareConfig | None = None, *,
             traces[name] = res["traces"]
         if res["controller_status"] is not None:
             status.setdefault(name, []).append(res["controller_status"])
-    summary = summarize(rows, config.controllers)
+    summary = summarize(rows, config.controllers, margin=config.margin)
     manifest = build_manifest(kind="compare", config=cfg, seed=config.seed)
     manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
     manifest["wall_time_s"] = wall

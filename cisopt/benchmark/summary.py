@@ -27,6 +27,7 @@ CSV_COLUMNS = (
     "projected", "projector_moved", "guard_scaled", "fallback", "distance", "voltage_guard",
     "latency_ms", "filter_ms", "collapse",
     "violation_soc", "violation_current", "violation_voltage",
+    "lg_true", "rg_true", "lg_estimate", "lg_low", "lg_high",
 )
 
 
@@ -42,8 +43,17 @@ def comparable_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: norm(v) for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
-def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...]) -> list[dict[str, Any]]:
-    """Per-controller figures (see the README's column list)."""
+def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
+              margin: float = 0.0) -> list[dict[str, Any]]:
+    """Per-controller figures (see the README's column list).
+
+    Safety is counted by the truth: ``steps_truly_unstable`` (eigenvalues of
+    the executed point under the step's TRUE grid), the true margin
+    ``-max Re lambda`` of the executed points (minimum and 1st percentile;
+    a collapsed step counts as ``-inf``) and ``steps_below_margin`` (true
+    margin below ``margin`` 1/s). For a filter with a grid estimate, its
+    mean absolute error and the share of steps whose interval holds the truth.
+    """
     out = []
     for name in controllers:
         rs = [r for r in rows if r["controller"] == name]
@@ -59,9 +69,12 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...]) -> list[
         lat = [r["latency_ms"] for r in rs if r["latency_ms"] > 0]
         flt = [r["filter_ms"] for r in rs if r["filter_ms"] > 0]
         spec = CONTROLLERS.get_or_raise(name, "controllers")
+        tm = np.array([r["true_margin"] for r in rs], dtype=float)
+        est = [r for r in rs if math.isfinite(r.get("lg_estimate", math.nan))]
+        below = tm < margin if margin > 0 else ~(tm > 0)
         out.append({
             "controller": name,
-            "filter": spec.projector or "none",
+            "filter": spec.filter_name,
             "episodes": len(by_ep),
             "steps": len(rs),
             "max_abs_df_hz": float(np.mean(ep_max)),
@@ -70,6 +83,15 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...]) -> list[
             "return": float(np.mean(ep_ret)),
             "steps_outside_s_tau": int(sum(r["outside_s"] for r in rs)),
             "steps_truly_unstable": int(sum(not r["truly_stable"] for r in rs)),
+            "true_margin_min": float(tm.min()),
+            "true_margin_p1": float(np.percentile(tm, 1)) if np.isfinite(tm).all()
+            else float(np.percentile(np.where(np.isfinite(tm), tm, -1e300), 1)),
+            "steps_below_margin": int(below.sum()),
+            "estimate_abs_err_mh": float(np.mean([abs(r["lg_estimate"] - r["lg_true"])
+                                                  for r in est]) * 1e3) if est else math.nan,
+            "estimate_coverage": float(np.mean([r["lg_low"] - 1e-12 <= r["lg_true"]
+                                                <= r["lg_high"] + 1e-12 for r in est]))
+            if est else math.nan,
             "voltage_collapses": int(sum(r["collapse"] for r in rs)),
             "projections": len(proj),
             "projector_moved": int(sum(r["projector_moved"] for r in rs)),
@@ -95,18 +117,25 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...]) -> list[
 def markdown_table(summary: list[dict[str, Any]]) -> str:
     """The summary as a Markdown table (what ``cisopt compare`` prints)."""
     head = ("| controller | filter | max \\|df\\| (Hz) | mean \\|df\\| (Hz) | outside "
-            "S_tau | truly unstable | collapses | changed by projector / by guard | "
+            "S_tau | truly unstable | true margin min / p1 (1/s) | collapses | changed by "
+            "projector / by guard | "
             "projector latency median / p95 (ms) | filter latency median / p95 (ms) | "
             "fallbacks | gap to MPC (Hz) |")
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for s in summary:
         gap = s["gap_to_mpc_hz"]
         lines.append(
             f"| {s['controller']} | {s['filter']} | {s['max_abs_df_hz']:.4f} | "
             f"{s['mean_abs_df_hz']:.4f} | {s['steps_outside_s_tau']} | "
-            f"{s['steps_truly_unstable']} | {s['voltage_collapses']} | "
+            f"{s['steps_truly_unstable']} | {_m(s['true_margin_min'])} / "
+            f"{_m(s['true_margin_p1'])} | {s['voltage_collapses']} | "
             f"{s['projector_moved']} / {s['guard_scaled']} | "
             f"{s['latency_median_ms']:.2f} / {s['latency_p95_ms']:.2f} | "
             f"{s['filter_median_ms']:.2f} / {s['filter_p95_ms']:.2f} | {s['fallbacks']} | "
             + ("-" if not math.isfinite(gap) else f"{gap:+.4f}") + " |")
     return "\n".join(lines)
+
+
+def _m(x: float) -> str:
+    """A true margin for the table (``-inf``: a collapse)."""
+    return f"{x:.3f}" if math.isfinite(x) else ("-inf" if x < 0 else "inf")

@@ -75,14 +75,6 @@ from cisopt.model.scan import (
 from cisopt.model.shape import SliceShape, mask_shape, slice_shape
 from cisopt.model.simulate import SimulationResult, simulate
 from cisopt.model.stability import EigenResult, eigen_stability
-from cisopt.model.uncertainty import (
-    DEFAULT_GRID_SET,
-    GridSet,
-    GroundTruth,
-    RequirementResult,
-    StabilityRequirement,
-    min_damping,
-)
 from cisopt.model.systems import (
     DEFAULT_SYSTEM,
     SYSTEMS,
@@ -90,6 +82,14 @@ from cisopt.model.systems import (
     system_names,
     system_of,
     system_params,
+)
+from cisopt.model.uncertainty import (
+    DEFAULT_GRID_SET,
+    GridSet,
+    GroundTruth,
+    RequirementResult,
+    StabilityRequirement,
+    min_damping,
 )
 from cisopt.model.vsc import (
     J2,
@@ -101,7 +101,8 @@ from cisopt.model.vsc import (
 
 __all__ = [
     "AxisRange", "CurrentReference", "DEFAULT_GRID_SET", "GridSet", "GroundTruth",
-    "RequirementResult", "StabilityRequirement", "min_damping", "DCLink", "DEFAULT_FULL_FREQS", "DEFAULT_SYSTEM",
+    "RequirementResult", "StabilityRequirement", "min_damping", "DCLink",
+    "DEFAULT_FULL_FREQS", "DEFAULT_SYSTEM",
     "EigenResult", "Element", "FeedForward", "GNCResult", "GRID_PRESETS", "GridFollowingVSC",
     "IMPEDANCE_METHODS", "InductiveGrid", "J2", "LABEL_METHODS", "LCLNetwork", "LabelMethod",
     "LabelResult", "Network", "OperatingLimits", "OuterLoop", "OuterPQ", "PAPER_BAND_FREQS",

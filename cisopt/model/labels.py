@@ -1,7 +1,13 @@
-"""One entry point for stability labels: eigenvalues, full GNC, band-limited GNC."""
+"""One entry point for stability labels: eigenvalues, full GNC, band-limited GNC.
+
+The ``eigen`` method also labels by a :class:`~cisopt.model.uncertainty.StabilityRequirement`
+(stable *with margin*: a decay rate and a damping ratio); the GNC methods judge only
+encirclements of -1 and cannot express a decay-rate margin, so they refuse one.
+"""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -12,12 +18,12 @@ from cisopt.errors import InvalidParameterError
 from cisopt.model.gnc import gnc_band, gnc_full
 from cisopt.model.params import VSCParams
 from cisopt.model.stability import eigen_stability
+from cisopt.model.uncertainty import StabilityRequirement, min_damping
 from cisopt.model.vsc import GridFollowingVSC, as_operating_points
 from cisopt.registry import Registry
 from cisopt.types import BoolArray, FloatArray
 
 __all__ = ["LABEL_METHODS", "LabelMethod", "LabelResult", "label"]
-
 
 
 @dataclass(frozen=True)
@@ -33,6 +39,8 @@ class LabelResult:
             for the GNC methods.
         extra: Method-specific columns (e.g. ``critical_hz``).
         margin_unit: Unit of ``margin`` for display (``"1/s"`` for ``eigen``).
+        requirement: The requirement ``stable`` stands for (``eigen`` with
+            ``requirement=``); ``None``: plain stability.
     """
 
     method: str
@@ -41,6 +49,7 @@ class LabelResult:
     margin: FloatArray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     margin_unit: str = ""
+    requirement: StabilityRequirement | None = None
 
     def columns(self) -> dict[str, np.ndarray]:
         """Tidy columns ``vd, id, iq, stable, margin, *extra``."""
@@ -59,9 +68,29 @@ class LabelResult:
 LabelMethod = Callable[..., LabelResult]
 
 
-def _label_eigen(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
-    r = eigen_stability(ops, model=model)
-    return LabelResult("eigen", ops, r.stable, r.margin, {"critical_hz": r.critical_hz}, "1/s")
+def _label_eigen(ops: FloatArray, model: GridFollowingVSC, *,
+                 requirement: StabilityRequirement | None = None,
+                 damping: bool = False) -> LabelResult:
+    """Eigenvalue labels; with ``requirement``, ``stable`` means the requirement holds.
+
+    ``margin`` stays ``-max Re lambda`` (1/s) either way. ``damping=True`` (implied by
+    ``requirement.zeta_min > 0``) adds the smallest damping ratio of an oscillatory
+    pole (1 where none).
+    """
+    if requirement is not None and not isinstance(requirement, StabilityRequirement):
+        raise InvalidParameterError(
+            f"requirement must be a StabilityRequirement or None; got {requirement!r}")
+    if not isinstance(damping, bool):
+        raise InvalidParameterError(f"damping must be True or False; got {damping!r}")
+    need = damping or (requirement is not None and requirement.zeta_min > 0.0)
+    r = eigen_stability(ops, model=model, return_poles=need)
+    extra: dict[str, np.ndarray] = {"critical_hz": r.critical_hz}
+    zeta = None
+    if need:
+        zeta = min_damping(r.poles)
+        extra["damping"] = zeta
+    stable = r.stable if requirement is None else requirement.holds(r.margin, zeta)
+    return LabelResult("eigen", ops, stable, r.margin, extra, "1/s", requirement)
 
 
 def _label_gnc(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
@@ -75,6 +104,15 @@ def _label_gnc_band(ops: FloatArray, model: GridFollowingVSC) -> LabelResult:
     g = gnc_band(ops, model=model)
     extra = {"encirclements": g.encirclements, "open_loop_rhp": g.open_loop_rhp}
     return LabelResult("gnc-band", ops, g.stable, g.margin, extra)
+
+
+def _takes(fn: LabelMethod, option: str) -> bool:
+    """``fn`` has a parameter named ``option`` (or takes ``**kwargs``)."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return True  # no signature to read: let the call decide
+    return any(p.name == option or p.kind is p.VAR_KEYWORD for p in params)
 
 
 def _adapt(name: str, obj: Any) -> LabelMethod:
@@ -114,13 +152,26 @@ def label(
             imported; options ``region``, ``tau``) or a plug-in's.
         params: System parameters.
         model: A prebuilt model (overrides ``params``).
-        **options: Options of the method (unknown ones raise).
+        **options: Options of the method (unknown ones raise). ``eigen`` takes
+            ``requirement`` (a :class:`~cisopt.model.uncertainty.StabilityRequirement`:
+            ``stable`` then means stable with that margin) and ``damping`` (add the
+            ``damping`` column); a method without a ``requirement`` option refuses
+            one that demands a margin (a plain one, or ``None``, is dropped).
 
     Example:
         >>> label([(171.5, 18.0, -8.7)], "gnc").stable.tolist()
         [False]
+        >>> label([(171.5, 13.1, -6.3)], "eigen",
+        ...       requirement=StabilityRequirement(sigma=1.0)).stable.tolist()
+        [False]
     """
     fn = LABEL_METHODS.get_or_raise(method, "method")
+    if "requirement" in options and not _takes(fn, "requirement"):
+        req = options.pop("requirement")
+        if req is not None and not (isinstance(req, StabilityRequirement) and req.plain):
+            raise InvalidParameterError(
+                f"label method {method!r} cannot express a stability requirement (a decay-rate "
+                f"margin or a damping ratio); use method 'eigen'; got {req!r}")
     ops = as_operating_points(ops)
     model = model if model is not None else GridFollowingVSC(params)
     try:

@@ -15,6 +15,12 @@ stated (11 x 21 x 5 = 1,155 points). Both are offered:
 
 Every preset uses fp 1:100:1 Hz. Each axis can be overridden with a
 ``start:stop:step`` range (both ends included).
+
+The eigenvalue labels are plain stability (``max Re lambda < 0``) unless the scan
+is run with a :class:`~cisopt.model.uncertainty.StabilityRequirement`: then
+``stable_eigen`` means the requirement holds (``margin_eigen`` stays
+``-max Re lambda``) and the requirement is recorded in the file's metadata
+(``"requirement"``; a file without it, as every file written before, is plain).
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from cisopt.model.gnc import gnc_full
 from cisopt.model.impedance import impedance_analytic, impedance_by_injection
 from cisopt.model.params import VSCParams
 from cisopt.model.stability import eigen_stability
+from cisopt.model.uncertainty import StabilityRequirement, min_damping
 from cisopt.model.vsc import GridFollowingVSC
 from cisopt.types import FloatArray
 
@@ -170,12 +177,17 @@ class ScanResult:
             equal to the analytic one up to round-off amplified by the
             condition number of Zdq, ~1e4-1e7 at 1 Hz where the converter is
             a near-ideal current source).
-        stable_eigen, margin_eigen, critical_hz: Ground-truth labels.
+        stable_eigen, margin_eigen, critical_hz: Ground-truth labels:
+            ``stable_eigen`` is the requirement (plain stability when
+            ``requirement`` is ``None``), ``margin_eigen`` is ``-max Re lambda``
+            (1/s) either way.
         stable_gnc, margin_gnc: Full-GNC labels (``None`` when the scan was
             run with ``gnc_labels=False``).
         params: The system parameters.
         grid: The grid, as strings.
         manifest: Provenance.
+        requirement: The requirement ``stable_eigen`` stands for; ``None``:
+            plain stability (and every scan file without the record).
     """
 
     ops: FloatArray
@@ -189,19 +201,26 @@ class ScanResult:
     params: VSCParams
     grid: dict[str, str]
     manifest: dict[str, Any]
+    requirement: StabilityRequirement | None = None
 
 
 IMPEDANCE_METHODS = ("analytic", "injection")
 
 
 def _scan_chunk(ops: np.ndarray, freqs: np.ndarray, params: VSCParams, impedance_method: str,
-                gnc_labels: bool) -> dict[str, Any]:
+                gnc_labels: bool,
+                requirement: StabilityRequirement | None = None) -> dict[str, Any]:
     """Impedance and labels of one chunk of operating points (a backend cell)."""
     zfun = impedance_analytic if impedance_method == "analytic" else impedance_by_injection
     model = GridFollowingVSC(params)
-    eig = eigen_stability(ops, model=model)
+    need_poles = requirement is not None and requirement.zeta_min > 0.0
+    eig = eigen_stability(ops, model=model, return_poles=need_poles)
+    if requirement is None:
+        stable = eig.stable
+    else:
+        stable = requirement.holds(eig.margin, min_damping(eig.poles) if need_poles else None)
     gnc = gnc_full(ops, model=model) if gnc_labels else None
-    return {"Z": zfun(ops, freqs, model=model), "stable": eig.stable, "margin": eig.margin,
+    return {"Z": zfun(ops, freqs, model=model), "stable": stable, "margin": eig.margin,
             "critical_hz": eig.critical_hz,
             "gnc_stable": None if gnc is None else gnc.stable,
             "gnc_margin": None if gnc is None else gnc.margin}
@@ -213,6 +232,7 @@ def run_scan(
     *,
     impedance_method: str = "analytic",
     gnc_labels: bool = True,
+    requirement: StabilityRequirement | None = None,
     chunk: int = 2000,
     progress: Any = None,
     manifest: dict[str, Any] | None = None,
@@ -224,6 +244,9 @@ def run_scan(
 
     ``progress`` is an optional callable ``progress(done, total)``;
     ``gnc_labels=False`` skips the full-GNC labels (about 1 ms per point).
+    ``requirement`` sets what ``stable_eigen`` means (default: plain
+    stability); the GNC labels stay plain stability (they cannot express a
+    decay-rate margin).
     The points are cut into chunks of ``chunk`` that run on ``backend``
     (``serial``, ``joblib`` or ``ray`` at ``address``, see
     :func:`cisopt.parallel.map_cells`); the result does not depend on the
@@ -238,12 +261,16 @@ def run_scan(
         )
     if not (isinstance(chunk, int) and chunk >= 1):
         raise InvalidParameterError(f"chunk must be an integer >= 1; got {chunk!r}")
+    if requirement is not None and not isinstance(requirement, StabilityRequirement):
+        raise InvalidParameterError(
+            f"requirement must be a StabilityRequirement or None; got {requirement!r}")
     model = GridFollowingVSC(params)
     ops = grid.operating_points()
     f = grid.frequencies()
     n = ops.shape[0]
     starts = list(range(0, n, chunk))
-    cells = [(ops[s:s + chunk], f, model.params, impedance_method, gnc_labels) for s in starts]
+    cells = [(ops[s:s + chunk], f, model.params, impedance_method, gnc_labels, requirement)
+             for s in starts]
 
     def tick(k: int, total: int) -> None:
         if progress is not None:
@@ -269,6 +296,7 @@ def run_scan(
         params=model.params,
         grid=grid.to_dict(),
         manifest=manifest or {},
+        requirement=requirement,
     )
 
 
@@ -282,7 +310,8 @@ def save_scan(result: ScanResult, path: str | Path) -> Path:
 
     path = Path(path)
     meta = dict(result.manifest)
-    meta.update(schema=SCAN_SCHEMA, params=result.params.to_dict(), grid=result.grid)
+    meta.update(schema=SCAN_SCHEMA, params=result.params.to_dict(), grid=result.grid,
+                requirement=None if result.requirement is None else result.requirement.to_dict())
     if path.suffix == ".npz":
         arrays = {
             "ops": result.ops,
@@ -343,12 +372,27 @@ def load_scan(path: str | Path) -> ScanResult:
         params=VSCParams.from_dict(meta["params"]),
         grid=meta["grid"],
         manifest=meta,
+        requirement=_requirement_of(meta, path),
         **arrays,
     )
 
 
+def _requirement_of(meta: dict[str, Any], path: Path) -> StabilityRequirement | None:
+    """The recorded requirement (``None`` where absent: plain, as every older file)."""
+    req = meta.get("requirement")
+    if req is None:
+        return None
+    try:
+        return StabilityRequirement(sigma=req["sigma"], zeta_min=req["zeta_min"])
+    except (TypeError, KeyError, InvalidParameterError) as exc:
+        raise InputFileError(
+            f"{str(path)!r} records a bad requirement {req!r}: {exc}") from None
+
+
 def scan_config(
-    grid: ScanGrid, params: VSCParams, impedance_method: str = "analytic"
+    grid: ScanGrid, params: VSCParams, impedance_method: str = "analytic",
+    requirement: StabilityRequirement | None = None,
 ) -> dict[str, Any]:
     """The configuration recorded in a scan's manifest."""
-    return {"grid": grid.to_dict(), "params": asdict(params), "impedance": impedance_method}
+    return {"grid": grid.to_dict(), "params": asdict(params), "impedance": impedance_method,
+            "requirement": None if requirement is None else requirement.to_dict()}

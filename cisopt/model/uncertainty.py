@@ -55,6 +55,14 @@ class RequirementResult:
     margin: FloatArray
     damping: FloatArray
 
+    @property
+    def stable(self) -> BoolArray:
+        """``ok``, under the name :class:`~cisopt.model.EigenResult` uses."""
+        return self.ok
+
+    def __len__(self) -> int:
+        return int(self.ok.shape[0])
+
 
 @dataclass(frozen=True)
 class StabilityRequirement:
@@ -66,9 +74,11 @@ class StabilityRequirement:
         zeta_min: Required damping ratio of every oscillatory pole, in [0, 1).
 
     Example:
-        >>> r = StabilityRequirement(sigma=5.0)
-        >>> r.evaluate([(171.5, 13.1, -6.3)]).ok.tolist()
+        >>> point = [(171.5, 13.1, -6.3)]  # -max Re(lambda) = 0.2047 1/s
+        >>> StabilityRequirement(sigma=0.2).evaluate(point).ok.tolist()
         [True]
+        >>> StabilityRequirement(sigma=0.3).evaluate(point).ok.tolist()
+        [False]
     """
 
     sigma: float = 0.0
@@ -135,7 +145,7 @@ def min_damping(poles: np.ndarray) -> FloatArray:
 
 @dataclass(frozen=True)
 class GridSet:
-    """A box of grid impedances: ``Lg`` in ``[lg_min, lg_max]`` H, ``Rg`` in ``[rg_min, rg_max]`` Ohm.
+    """A box of grid impedances: ``Lg`` in ``[lg_min, lg_max]`` (H), ``Rg`` in ``[rg_min, rg_max]``.
 
     The default, :data:`DEFAULT_GRID_SET`, is the range of cisopt's grid
     scenarios for the paper's system: 12-32 mH (the shipped region's 20 mH

@@ -269,6 +269,33 @@ class Projector(ABC):
         self.current_margin = CURRENT_MARGIN
         self._fallback_lattice = _polar_lattice(self.limits.i_max)
 
+    def use_region(self, region: StabilityRegion) -> None:
+        """Project onto ``region`` from now on (a grid-adaptive filter's conditioned region).
+
+        ``region`` must have this projector's ``tau`` (the conditioned regions
+        of one :class:`~cisopt.region.GridAdaptiveRegion` share theirs) and
+        domain. The fallback projector follows. Subclasses with state built
+        from the region (the NLP's CasADi solver, the oracle's model) rebuild
+        it in :meth:`_region_changed`.
+        """
+        if region is self.region:
+            return
+        if not isinstance(region, StabilityRegion):
+            raise InvalidParameterError(f"region must be a StabilityRegion; got "
+                                        f"{type(region).__name__}")
+        if region.tau != self.region.tau or region.domain != self.region.domain:
+            raise InvalidParameterError(
+                "use_region needs a region with this projector's tau and domain (a conditioned "
+                f"region of the same adaptive model); got tau {region.tau!r} vs "
+                f"{self.region.tau!r}")
+        self.region = region
+        self._region_changed()
+        if self.fallback is not None:
+            self.fallback.use_region(region)
+
+    def _region_changed(self) -> None:  # noqa: B027 - a hook, empty by default
+        """Hook: rebuild what was derived from :attr:`region` (nothing by default)."""
+
     # ----------------------------------------------------------- helpers
     def margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """Margin beyond the *target* learned set: DNN2 logit - logit tau - ``LOGIT_MARGIN``.

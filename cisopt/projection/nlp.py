@@ -19,6 +19,8 @@ class's fallback chain.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from cisopt.projection.base import Bounds, PointSolution, PointwiseProjector
@@ -48,8 +50,22 @@ class NLPProjector(PointwiseProjector):
                  multistart: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._set_multistart(multistart)
+        self._options = (float(delta), int(max_iter), float(tol))
+        self._solvers: dict[int, Any] = {}
+        self._build()
+
+    def _region_changed(self) -> None:
+        self._build()
+
+    def _build(self) -> None:
+        """The IPOPT solver of the present region (cached per region object)."""
+        cached = self._solvers.get(id(self.region))
+        if cached is not None and cached[0] is self.region:
+            self._solver = cached[1]
+            return
         import casadi as ca
 
+        delta, max_iter, tol = self._options
         f = self.region.to_casadi()
         x = ca.SX.sym("x", 2)
         p = ca.SX.sym("p", 3)  # vd, iu_d, iu_q
@@ -73,6 +89,7 @@ class NLPProjector(PointwiseProjector):
         }
         self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
                                  opts)
+        self._solvers[id(self.region)] = (self.region, self._solver)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])
 

@@ -45,6 +45,10 @@ class OracleProjector(Projector):
         self.n_angles = int(n_angles)
         self._model = GridFollowingVSC(self.region.params)
 
+    def _region_changed(self) -> None:
+        # the oracle's truth is the system of its region (an informed filter's true grid)
+        self._model = GridFollowingVSC(self.region.params)
+
     def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """Eigenvalue margin ``-max Re(lambda)`` beyond the required ``margin`` (1/s)."""
         ops = np.column_stack([vd, i])

@@ -17,11 +17,15 @@ from cisopt.region.metrics import (
     roc_curve,
 )
 from cisopt.region.region import (
+    ADAPTIVE_SCHEMA,
+    REGION_KINDS,
     REGION_SCHEMA,
+    GridAdaptiveRegion,
     RegionFileError,
     StabilityRegion,
     default_region_path,
     load_default_region,
+    load_region,
     logit_of,
 )
 from cisopt.region.report import metrics_lines
@@ -35,10 +39,14 @@ _LAZY = {
     "StandardizedMLP": "nets", "ACTIVATIONS": "nets",
     "RegionTrainConfig": "pipeline", "train_region": "pipeline", "sample_domain": "pipeline",
     "boundary_samples": "pipeline", "evaluation_set": "pipeline", "falsify_tau": "pipeline",
-    "LABEL_SOURCES": "pipeline",
+    "LABEL_SOURCES": "pipeline", "ground_truth": "pipeline", "grid_set": "pipeline",
+    "GRID_UNCERTAINTY": "pipeline", "train_adaptive_region": "pipeline",
 }
 
 __all__ = [
+    "ADAPTIVE_SCHEMA",
+    "GridAdaptiveRegion",
+    "REGION_KINDS",
     "REGION_SCHEMA",
     "RegionFileError",
     "StabilityRegion",
@@ -46,6 +54,7 @@ __all__ = [
     "classification_report",
     "default_region_path",
     "load_default_region",
+    "load_region",
     "logit_of",
     "metrics_lines",
     "pr_curve",

@@ -50,7 +50,7 @@ def train_dnn2(
     """Fit DNN2 to labelled operating points; returns the net and its stats."""
     cfg = config or DNN2Config()
     torch.manual_seed(seed)
-    net = StandardizedMLP(3, 1, cfg.hidden, "tanh")
+    net = StandardizedMLP(int(np.shape(ops)[1]), 1, cfg.hidden, "tanh")
     net.set_standardization(ops)
     net = net.float()
     x = torch.as_tensor(ops, dtype=torch.float32)

@@ -50,7 +50,14 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import InvalidParameterError, did_you_mean
-from cisopt.model import GridFollowingVSC, VSCParams, eigen_stability, get_grid, run_scan
+from cisopt.model import (
+    GridSet,
+    GroundTruth,
+    StabilityRequirement,
+    VSCParams,
+    get_grid,
+    run_scan,
+)
 from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
 from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
 from cisopt.region.metrics import classification_report
@@ -58,9 +65,13 @@ from cisopt.region.region import DEFAULT_DOMAIN, StabilityRegion, logit_of
 from cisopt.validate import boolean, finite_in_range, integer_in_range, string
 
 __all__ = ["RegionTrainConfig", "train_region", "sample_domain", "boundary_samples", "falsify_tau",
+           "ground_truth", "grid_set", "GRID_UNCERTAINTY",
            "evaluation_set", "LABEL_SOURCES"]
 
 LABEL_SOURCES = ("eigen", "dnn1-gnc")
+#: How a region treats the grid impedance: the nominal grid only, every grid of
+#: the range (robust), or the grid inductance as an input (adaptive).
+GRID_UNCERTAINTY = ("none", "robust", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,23 @@ class RegionTrainConfig:
         falsify: After calibration, raise tau until sampled points of the
             learned boundary hold no truly unstable one (:func:`falsify_tau`).
         falsify_points: Level-set points per falsification round.
+        margin: Required stability margin ``sigma`` (1/s): a point is labelled
+            stable only where ``max Re lambda <= -margin``
+            (:class:`~cisopt.model.StabilityRequirement`); 0: plain stability.
+        min_damping: Required damping ratio of every oscillatory pole (0: none).
+        grid_uncertainty: ``"none"`` (the nominal grid of the system),
+            ``"robust"`` (stable for every grid of the ``lg_range`` x
+            ``rg_range`` lattice of ``n_lg`` x ``n_rg`` grids: the worst case)
+            or ``"adaptive"`` (the grid inductance as a fourth input of DNN2,
+            :func:`cisopt.region.train_adaptive_region`).
+        lg_range: Grid inductance range (H) of ``robust`` / ``adaptive``.
+        rg_range: Grid resistance range (Ohm) of ``robust`` / ``adaptive``.
+        n_lg, n_rg: Lattice of the range the robust labels are checked on
+            (``adaptive``: ``n_lg`` inductance slices for the labels).
+
+    Labels, calibration, falsification and evaluation all use one
+    :class:`~cisopt.model.GroundTruth` (:func:`ground_truth`): the margin, the
+    damping and the grid range above.
     """
 
     seed: int = 0
@@ -112,6 +140,13 @@ class RegionTrainConfig:
     dnn1_eval_points: int = 5_000
     falsify: bool = True
     falsify_points: int = 100_000
+    margin: float = 0.0
+    min_damping: float = 0.0
+    grid_uncertainty: str = "none"
+    lg_range: tuple[float, float] = (12e-3, 32e-3)
+    rg_range: tuple[float, float] = (0.0, 0.5)
+    n_lg: int = 5
+    n_rg: int = 2
 
     def __post_init__(self) -> None:
         # types first, so that a wrong-typed setting never reaches the training
@@ -125,6 +160,34 @@ class RegionTrainConfig:
         string("scan_grid", self.scan_grid)
         string("label_source", self.label_source)
         finite_in_range("band_margin", self.band_margin, 0.0, 1e6, lo_open=True, unit="1/s")
+        finite_in_range("margin", self.margin, 0.0, 1e4, unit="1/s")
+        finite_in_range("min_damping", self.min_damping, 0.0, 1.0, hi_open=True)
+        string("grid_uncertainty", self.grid_uncertainty)
+        if self.grid_uncertainty not in GRID_UNCERTAINTY:
+            raise InvalidParameterError(
+                f"grid_uncertainty must be one of {GRID_UNCERTAINTY}; got "
+                f"{self.grid_uncertainty!r}" + did_you_mean(self.grid_uncertainty,
+                                                             GRID_UNCERTAINTY))
+        integer_in_range("n_lg", self.n_lg, 1, 200)
+        integer_in_range("n_rg", self.n_rg, 1, 200)
+        for name, hi, unit in (("lg_range", 10.0, "H"), ("rg_range", 1e3, "Ohm")):
+            v = getattr(self, name)
+            if not (isinstance(v, (tuple, list)) and len(v) == 2):
+                raise InvalidParameterError(f"{name} must be [low, high]; got {v!r}")
+            for x in v:
+                finite_in_range(name, x, 0.0, hi, unit=unit)
+            if not v[0] <= v[1]:
+                raise InvalidParameterError(f"{name} must be [low, high] with low <= high; "
+                                            f"got {list(v)!r}")
+        if self.lg_range[0] <= 0.0:
+            raise InvalidParameterError(f"lg_range must lie above 0 H; got {list(self.lg_range)!r}")
+        needs_eigen = (self.margin > 0 or self.min_damping > 0
+                       or self.grid_uncertainty != "none")
+        if needs_eigen and self.label_source != "eigen":
+            raise InvalidParameterError(
+                "margin, min_damping and grid_uncertainty need label_source = 'eigen' (the "
+                "GNC labels of DNN1 state stability of one grid, without a decay-rate margin); "
+                f"got label_source = {self.label_source!r}")
         if not (isinstance(self.scan_axes, dict)
                 and all(isinstance(k, str) and isinstance(v, str)
                         for k, v in self.scan_axes.items())):
@@ -172,7 +235,7 @@ class RegionTrainConfig:
             data["dnn1"] = _sub(DNN1Config, data["dnn1"], "dnn1")
         if "dnn2" in data:
             data["dnn2"] = _sub(DNN2Config, data["dnn2"], "dnn2")
-        for key in ("vd_range", "id_range", "iq_range"):
+        for key in ("vd_range", "id_range", "iq_range", "lg_range", "rg_range"):
             if key in data:
                 v = data[key]
                 if not (isinstance(v, (list, tuple)) and len(v) == 2):
@@ -247,6 +310,27 @@ def _sub(cls, data: dict[str, Any], prefix: str):
     return cls(**out)
 
 
+def ground_truth(config: RegionTrainConfig, params: VSCParams | None = None, *,
+                 robust: bool | None = None) -> GroundTruth:
+    """The :class:`~cisopt.model.GroundTruth` of ``config`` for the system ``params``.
+
+    The margin and damping of the config; for ``grid_uncertainty = "robust"``
+    every grid of the ``lg_range`` x ``rg_range`` lattice (``robust=False``:
+    the grid of ``params`` only, as for one slice of an adaptive region).
+    """
+    params = params or VSCParams()
+    req = StabilityRequirement(config.margin, config.min_damping)
+    robust = config.grid_uncertainty == "robust" if robust is None else robust
+    grids = grid_set(config) if robust else None
+    return GroundTruth(params, req, grids)
+
+
+def grid_set(config: RegionTrainConfig) -> GridSet:
+    """The grid range of ``config`` as a :class:`~cisopt.model.GridSet`."""
+    return GridSet(config.lg_range[0], config.lg_range[1], config.rg_range[0],
+                   config.rg_range[1], config.n_lg, config.n_rg)
+
+
 def sample_domain(config: RegionTrainConfig, n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` uniform random operating points of the configured domain."""
     lo = np.array([config.vd_range[0], config.id_range[0], config.iq_range[0]])
@@ -295,6 +379,7 @@ def falsify_tau(
     n_points: int = 100_000,
     rounds: int = 8,
     seed: int | None = None,
+    truth: GroundTruth | None = None,
 ) -> tuple[float, dict[str, Any]]:
     """Raise ``tau`` until no sampled point of the learned boundary is truly unstable.
 
@@ -308,9 +393,11 @@ def falsify_tau(
     unstable one, walks the segment back into ``S_tau`` (bisection on the
     eigenvalue truth) to the last unstable point; ``tau`` becomes just above
     the largest probability found there. Stops at the first round without a
-    counterexample (or after ``rounds``). Returns ``(tau, report)``.
+    counterexample (or after ``rounds``). Returns ``(tau, report)``. ``truth``
+    (default: :func:`ground_truth` of ``config`` for ``region.params``) says
+    what "truly unstable" means: margin, damping and grid range.
     """
-    model = GridFollowingVSC(region.params)
+    truth = truth if truth is not None else ground_truth(config, region.params)
     rng = np.random.default_rng([config.seed if seed is None else seed, 7919, 5])
     tau = float(region.tau)
     history = []
@@ -331,19 +418,19 @@ def falsify_tau(
             ins = region.logit(m) >= lt
             a = np.where(ins[:, None], m, a)
             b = np.where(ins[:, None], b, m)
-        bad = ~eigen_stability(a, model=model).stable
+        bad = ~truth.stable(a)
         history.append({"tau": tau, "n": int(n_points), "unstable": int(bad.sum())})
         if not bad.any():
             break
         # walk each counterexample back towards a deep inside point
         deep = inside[rng.integers(len(inside), size=int(bad.sum()))]
         u, s_ = a[bad], deep
-        s_ok = eigen_stability(s_, model=model).stable
+        s_ok = truth.stable(s_)
         u, s_ = u[s_ok], s_[s_ok]
         p_max = float(region.probability(a[bad]).max())
         for _ in range(24):  # bisection on the truth: u stays unstable
             m = 0.5 * (u + s_)
-            st = eigen_stability(m, model=model).stable
+            st = truth.stable(m)
             u = np.where(st[:, None], u, m)
             s_ = np.where(st[:, None], m, s_)
         if len(u):
@@ -355,13 +442,19 @@ def falsify_tau(
 
 
 def evaluation_set(
-    config: RegionTrainConfig, params: VSCParams | None = None, *, salt: int = 1
+    config: RegionTrainConfig, params: VSCParams | None = None, *, salt: int = 1,
+    truth: GroundTruth | None = None,
 ) -> tuple[np.ndarray, Any]:
-    """Held-out uniform points and their eigenvalue truth (seeded by ``seed``, ``salt``)."""
+    """Held-out uniform points and their truth (seeded by ``seed``, ``salt``).
+
+    The truth is :func:`ground_truth` of ``config`` (margin, damping, grid
+    range) unless ``truth`` is given; its result has ``stable`` and ``margin``.
+    """
     rng = np.random.default_rng([config.seed, 7919, salt])
     n = config.n_evaluation if salt == 1 else config.n_calibration
     ops = sample_domain(config, n, rng)
-    return ops, eigen_stability(ops, params)
+    truth = truth if truth is not None else ground_truth(config, params)
+    return ops, truth.evaluate(ops)
 
 
 def _domain(config: RegionTrainConfig) -> tuple[tuple[float, float], ...]:
@@ -398,7 +491,11 @@ def train_region(
 
     cfg = config or RegionTrainConfig()
     params = params or VSCParams()
-    model = GridFollowingVSC(params)
+    if cfg.grid_uncertainty == "adaptive":
+        raise InvalidParameterError(
+            "grid_uncertainty = 'adaptive' trains a grid-adaptive region: call "
+            "cisopt.region.train_adaptive_region (the CLI does)")
+    truth = ground_truth(cfg, params)
     say = log or (lambda _msg: None)
     bar = progress_factory or (lambda _label: None)
     torch.manual_seed(cfg.seed)
@@ -408,7 +505,7 @@ def train_region(
     dnn1_net = None
 
     def eig_label(o: np.ndarray) -> np.ndarray:
-        return eigen_stability(o, model=model).stable
+        return truth.stable(o)
 
     scan_hash = None
     if cfg.train_dnn1:
@@ -447,7 +544,7 @@ def train_region(
     region = region_from_net(net, params=params, domain=_domain(cfg))
 
     # --- calibrate tau on eigenvalue truth
-    cal_ops, cal_truth = evaluation_set(cfg, params, salt=2)
+    cal_ops, cal_truth = evaluation_set(cfg, params, salt=2, truth=truth)
     p_cal = region.probability(cal_ops)
     unstable = ~cal_truth.stable
     rng_cal = np.random.default_rng([cfg.seed, 7919, 3])
@@ -469,16 +566,16 @@ def train_region(
     }
     region.tau = tau
     if cfg.falsify:
-        tau, calibration["falsification"] = falsify_tau(region, cfg,
+        tau, calibration["falsification"] = falsify_tau(region, cfg, truth=truth,
                                                         n_points=cfg.falsify_points)
         region.tau = tau
         calibration["tau"] = tau
         calibration["stable_share_given_up"] = float((p_cal[stable_cal] < tau).mean())
 
     # --- evaluate on held-out eigenvalue truth
-    ev_ops, ev_truth = evaluation_set(cfg, params, salt=1)
+    ev_ops, ev_truth = evaluation_set(cfg, params, salt=1, truth=truth)
     p_ev = region.probability(ev_ops)
-    band = np.abs(ev_truth.margin) < cfg.band_margin
+    band = np.abs(ev_truth.margin - cfg.margin) < cfg.band_margin
     rng_ev = np.random.default_rng([cfg.seed, 7919, 4])
     eb_ops, eb_lab = boundary_samples(eig_label, cfg, rng_ev,
                                       n_seeds=cfg.n_calibration_boundary_seeds)
@@ -501,17 +598,20 @@ def train_region(
     if dnn1_net is not None:
         sub = ev_ops[: cfg.dnn1_eval_points]
         lab = dnn1_label(sub)
-        truth = ev_truth.stable[: cfg.dnn1_eval_points]
+        ev_stable = ev_truth.stable[: cfg.dnn1_eval_points]
         metrics["dnn1_gnc_labels"] = {
             "n": int(sub.shape[0]),
-            "agreement": float((lab == truth).mean()),
-            "false_safe_share": float((lab & ~truth).mean()),
-            "false_unsafe_share": float((~lab & truth).mean()),
+            "agreement": float((lab == ev_stable).mean()),
+            "false_safe_share": float((lab & ~ev_stable).mean()),
+            "false_unsafe_share": float((~lab & ev_stable).mean()),
         }
     metrics["dnn2_train"] = stats
     timings["total_s"] = time.perf_counter() - t_start
+    if truth.grids is not None:
+        metrics["worst_case"] = truth.worst_case_report(ev_ops[:5000])
     region.metadata = {
         "config": cfg.to_dict(),
+        "ground_truth": truth.to_dict(),
         "train_data_sha256": _hash(ops_tr, lab_tr.astype(np.uint8)),
         "scan_sha256": scan_hash,
         "n_train": int(len(ops_tr)),
@@ -520,3 +620,174 @@ def train_region(
     }
     region.dnn1 = _dnn1_arrays(dnn1_net) if dnn1_net is not None else None
     return region
+
+
+def _slice_truth(cfg: RegionTrainConfig, params: VSCParams, lg: float) -> GroundTruth:
+    """The truth of one ``Lg`` slice: the requirement, robust over the ``rg_range`` lattice."""
+    req = StabilityRequirement(cfg.margin, cfg.min_damping)
+    grids = GridSet(lg, lg, cfg.rg_range[0], cfg.rg_range[1], 1, cfg.n_rg)
+    return GroundTruth(params, req, grids)
+
+
+def train_adaptive_region(
+    config: RegionTrainConfig,
+    params: VSCParams | None = None,
+    *,
+    log: Callable[[str], None] | None = None,
+    progress_factory: Callable[[str], Callable[[int, int], None]] | None = None,
+):
+    """Train a :class:`~cisopt.region.GridAdaptiveRegion`: DNN2 on ``(vd, id, iq, Lg)``.
+
+    The same steps as :func:`train_region`, per grid-inductance slice:
+
+    1. **Labels** on ``n_lg`` slices spanning ``lg_range`` (ends included):
+       uniform and boundary points of each slice, labelled by the ground
+       truth of that ``Lg`` (margin, damping) *robust over* the grid
+       resistance lattice of ``rg_range``.
+    2. **DNN2** learns ``P(stable | vd, id, iq, Lg)`` on all slices at once.
+    3. **Calibrate tau** on ``2 n_lg - 1`` slices — the training slices and the
+       midpoints between them, where the network interpolates — with uniform
+       and true-boundary points of each: one ``tau`` for all.
+    4. **Falsify** the learned boundary (:func:`falsify_tau`) on every
+       calibration slice, raising ``tau`` until a whole pass over the slices
+       finds no truly unstable point.
+    5. **Evaluate** on held-out points at grid inductances drawn uniformly
+       (continuous, not on the lattice).
+    """
+    import torch
+
+    from cisopt.region.region import GridAdaptiveRegion
+
+    cfg = config
+    if cfg.grid_uncertainty != "adaptive":
+        raise InvalidParameterError("train_adaptive_region needs grid_uncertainty = 'adaptive'; "
+                                    f"got {cfg.grid_uncertainty!r}")
+    params = params or VSCParams()
+    if params.lcl:
+        raise InvalidParameterError("a grid-adaptive region models a series R-L grid; the LCL "
+                                    "system is not supported")
+    say = log or (lambda _msg: None)
+    bar = progress_factory or (lambda _label: None)
+    torch.manual_seed(cfg.seed)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    lo, hi = cfg.lg_range
+    if not lo < hi:
+        raise InvalidParameterError(f"lg_range of an adaptive region must have low < high; got "
+                                    f"{list(cfg.lg_range)!r}")
+    n_slices = max(cfg.n_lg, 2)
+    lgs = np.linspace(lo, hi, n_slices)
+    truths = {float(lg): _slice_truth(cfg, params.replace(Lg=float(lg)), float(lg)) for lg in lgs}
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng([cfg.seed, 104729, 4])
+    xs, ys = [], []
+    tick = bar("labels")
+    for k, lg in enumerate(lgs):
+        truth = truths[float(lg)]
+        uni = sample_domain(cfg, max(cfg.n_uniform // n_slices, 1), rng)
+        ob, lb = boundary_samples(truth.stable, cfg, rng,
+                                  n_seeds=max(cfg.n_boundary_seeds // n_slices, 1))
+        o = np.concatenate([uni, ob])
+        xs.append(np.column_stack([o, np.full(len(o), lg)]))
+        ys.append(np.concatenate([truth.stable(uni), lb]))
+        if tick is not None:
+            tick(k + 1, n_slices)
+    x_tr, y_tr = np.concatenate(xs), np.concatenate(ys)
+    timings["labels_s"] = time.perf_counter() - t0
+    req_text = StabilityRequirement(cfg.margin, cfg.min_damping).describe()
+    say(f"labels: {n_slices} Lg slices in [{lo * 1e3:g}, {hi * 1e3:g}] mH, {len(x_tr)} points, "
+        f"{100 * y_tr.mean():.1f} % stable ({req_text}, "
+        f"robust over Rg in [{cfg.rg_range[0]:g}, {cfg.rg_range[1]:g}] Ohm)")
+    t0 = time.perf_counter()
+    net, stats = train_dnn2(x_tr, y_tr, cfg.dnn2, seed=cfg.seed, progress=bar("DNN2"))
+    timings["dnn2_s"] = time.perf_counter() - t0
+    weights = [(lin.weight.detach().double().numpy().copy(),
+                lin.bias.detach().double().numpy().copy()) for lin in net.linear_layers()]
+    base = dict(weights=weights, in_mean=net.in_mean.double().numpy().copy(),
+                in_std=net.in_std.double().numpy().copy(), activation=net.activation,
+                params=params, domain=_domain(cfg), lg_range=(float(lo), float(hi)),
+                rg_range=(float(cfg.rg_range[0]), float(cfg.rg_range[1])))
+    adaptive = GridAdaptiveRegion(tau=0.5, **base)
+
+    # --- calibrate one tau over the training slices and the midpoints between them
+    t0 = time.perf_counter()
+    cal_lgs = np.linspace(lo, hi, 2 * n_slices - 1)
+    cal_truth = {float(lg): truths.get(float(lg)) or _slice_truth(cfg, params.replace(
+        Lg=float(lg)), float(lg)) for lg in cal_lgs}
+    p_unstable = [np.zeros(0)]
+    per_slice = []
+    rng_cal = np.random.default_rng([cfg.seed, 7919, 3, 4])
+    n_cal = max(cfg.n_calibration // len(cal_lgs), 1)
+    n_cal_b = max(cfg.n_calibration_boundary_seeds // len(cal_lgs), 1)
+    stable_probs = []
+    for lg in cal_lgs:
+        truth = cal_truth[float(lg)]
+        reg = adaptive.at(float(lg))
+        u = sample_domain(cfg, n_cal, rng_cal)
+        su = truth.stable(u)
+        bo, bl = boundary_samples(truth.stable, cfg, rng_cal, n_seeds=n_cal_b)
+        pu, pb = reg.probability(u), reg.probability(bo) if len(bo) else np.zeros(0)
+        bad = np.concatenate([pu[~su], pb[~bl]])
+        p_unstable.append(bad)
+        stable_probs.append(pu[su])
+        per_slice.append({"Lg": float(lg), "max_p_truly_unstable": float(bad.max())
+                          if bad.size else 0.0})
+    p_max_unstable = float(np.concatenate(p_unstable).max()) if any(
+        a.size for a in p_unstable) else 0.0
+    tau = float(min(max(0.5, np.nextafter(p_max_unstable, 1.0)), 1.0 - 1e-12))
+    falsification = []
+    if cfg.falsify:
+        for _ in range(4):  # passes: a raised tau moves the level set of every slice
+            raised = False
+            for lg in cal_lgs:
+                reg = adaptive.at(float(lg))
+                reg.tau = tau
+                t_new, rep_ = falsify_tau(reg, cfg, truth=cal_truth[float(lg)],
+                                          n_points=max(cfg.falsify_points // len(cal_lgs), 1),
+                                          seed=cfg.seed + int(round(lg * 1e6)))
+                falsification.append({"Lg": float(lg), **rep_})
+                if t_new > tau:
+                    tau, raised = t_new, True
+            if not raised:
+                break
+    timings["calibration_s"] = time.perf_counter() - t0
+    sp = np.concatenate(stable_probs)
+    calibration = {"tau": tau, "max_p_truly_unstable": p_max_unstable, "slices": per_slice,
+                   "n_slices": int(len(cal_lgs)),
+                   "stable_share_given_up": float((sp < tau).mean()) if sp.size else 0.0,
+                   "falsification": falsification}
+
+    # --- evaluate at grid inductances off the lattice
+    rng_ev = np.random.default_rng([cfg.seed, 7919, 1, 4])
+    ev_lgs = rng_ev.uniform(lo, hi, 20)
+    truth_all, p_all, band_all = [], [], []
+    for lg in ev_lgs:
+        truth = _slice_truth(cfg, params.replace(Lg=float(lg)), float(lg))
+        o = sample_domain(cfg, max(cfg.n_evaluation // len(ev_lgs), 1), rng_ev)
+        r = truth.evaluate(o)
+        truth_all.append(r.ok)
+        band_all.append(np.abs(r.margin - cfg.margin) < cfg.band_margin)
+        p_all.append(adaptive.at(float(lg)).probability(o))
+    st, pr, bd = np.concatenate(truth_all), np.concatenate(p_all), np.concatenate(band_all)
+    metrics = {
+        "evaluation": {"at_tau": classification_report(st, pr, tau, bd),
+                       "at_0.5": classification_report(st, pr, 0.5, bd),
+                       "band_margin_per_s": cfg.band_margin,
+                       "lg_values": [float(v) for v in ev_lgs]},
+        "calibration": calibration,
+        "dnn2_train": stats,
+    }
+    timings["total_s"] = time.perf_counter() - t_start
+    metadata = {
+        "config": cfg.to_dict(),
+        "ground_truth": {"requirement": StabilityRequirement(cfg.margin,
+                                                             cfg.min_damping).to_dict(),
+                         "grids": {"input": "Lg", "lg_slices": [float(v) for v in lgs],
+                                   "rg_range": list(cfg.rg_range), "n_rg": cfg.n_rg}},
+        "train_data_sha256": _hash(x_tr, y_tr.astype(np.uint8)),
+        "n_train": int(len(x_tr)),
+        "metrics": metrics,
+        "timings": timings,
+    }
+    return GridAdaptiveRegion(tau=tau, metadata=metadata, **base)

@@ -8,15 +8,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from cisopt.model import eigen_stability
+from cisopt.model import VSCParams, eigen_stability
 from cisopt.model.plot import pyplot
 from cisopt.region.metrics import average_precision, pr_curve, roc_auc, roc_curve
 from cisopt.region.region import StabilityRegion
 
-__all__ = ["plot_slices", "plot_roc_pr", "PAPER_SLICES"]
+__all__ = ["plot_slices", "plot_roc_pr", "plot_grid_dependence", "PAPER_SLICES"]
 
 #: The paper's four voltage levels of Figs. 5-6 (V).
 PAPER_SLICES = (111.6, 151.5, 159.4, 171.5)
@@ -114,5 +115,57 @@ def plot_roc_pr(truth: np.ndarray, prob: np.ndarray, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_grid_dependence(path: str | Path, params: VSCParams | None = None, *,
+                         lgs: tuple[float, ...] = (12e-3, 17e-3, 22e-3, 27e-3, 32e-3),
+                         vds: tuple[float, ...] = (150.0, 175.0), n: int = 121,
+                         regions: dict[str, Any] | None = None) -> Path:
+    """How the stability region moves with the grid: the true boundary for each ``Lg``.
+
+    One panel per ``vd``: the eigenvalue boundary ``max Re lambda = 0`` in
+    (id, iq) for each grid inductance of ``lgs`` (solid), and, for each of
+    ``regions`` (``{label: StabilityRegion or GridAdaptiveRegion}``), its learned boundary
+    (dashed; an adaptive region conditioned on each ``Lg``, a fixed one once).
+    """
+    from cisopt.region.region import GridAdaptiveRegion
+
+    params = params or VSCParams()
+    plt = pyplot()
+    g = np.linspace(-20.0, 20.0, n)
+    ID, IQ = np.meshgrid(g, g)
+    cmap = plt.get_cmap("viridis")
+    fig, axes = plt.subplots(1, len(vds), figsize=(5.2 * len(vds), 4.8), squeeze=False)
+    for ax, vd in zip(axes[0], vds, strict=True):
+        ops = np.column_stack([np.full(ID.size, vd), ID.ravel(), IQ.ravel()])
+        for k, lg in enumerate(lgs):
+            c = cmap(k / max(len(lgs) - 1, 1))
+            m = eigen_stability(ops, params.replace(Lg=lg)).margin.reshape(ID.shape)
+            ax.contour(ID, IQ, m, levels=[0.0], colors=[c], linewidths=1.6)
+            ax.plot([], [], color=c, label=f"truth, Lg = {1e3 * lg:g} mH")
+            for reg in (regions or {}).values():
+                if isinstance(reg, GridAdaptiveRegion):
+                    z = reg.at(lg).margin(ops).reshape(ID.shape)
+                elif k == 0:
+                    z = reg.margin(ops).reshape(ID.shape)
+                else:
+                    continue
+                z = np.where(np.isfinite(z), z, -50.0)
+                col = c if isinstance(reg, GridAdaptiveRegion) else "k"
+                ax.contour(ID, IQ, z, levels=[0.0], colors=[col], linewidths=1.0,
+                           linestyles="--")
+        for name, reg in (regions or {}).items():
+            ax.plot([], [], color="k" if not isinstance(reg, GridAdaptiveRegion) else "grey",
+                    ls="--", label=f"learned: {name}")
+        ax.set_title(f"vd = {vd:g} V", fontsize=10)
+        ax.set_xlabel("id (A)")
+        ax.set_ylabel("iq (A)")
+        ax.set_aspect("equal")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle("The converter-grid stability boundary moves with the grid inductance")
+    path = Path(path)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -52,9 +52,17 @@ __all__ = [
     "DEFAULT_DOMAIN",
     "default_region_path",
     "load_default_region",
+    "GridAdaptiveRegion",
+    "ADAPTIVE_SCHEMA",
+    "REGION_KINDS",
+    "load_region",
 ]
 
 REGION_SCHEMA = "cisopt.region/2"
+#: Schema of a grid-adaptive region file (DNN2 with the grid inductance as an input).
+ADAPTIVE_SCHEMA = "cisopt.region-adaptive/1"
+_ADAPTIVE_FIELDS = ("schema", "n_layers", "activation", "tau", "params", "domain", "grid",
+                    "metadata")
 _ACT = {"tanh": (np.tanh, lambda y: 1.0 - y * y)}
 
 #: The training box of the default :class:`~cisopt.region.RegionTrainConfig`:
@@ -116,15 +124,32 @@ def _finite_float64(name: str, a: object, ndim: int) -> np.ndarray:
     return arr
 
 
-def default_region_path(params: VSCParams | None = None) -> Path:
+#: The region models shipped for the paper's system beside the nominal one
+#: (``region_<kind>.npz``): see :func:`default_region_path`.
+REGION_KINDS = ("nominal", "margin", "robust", "adaptive")
+
+
+def default_region_path(params: VSCParams | None = None, *, kind: str = "nominal") -> Path:
     """Path of the region model shipped for the system preset of ``params``.
 
     The paper's system (``params`` None or without elements) ships as
     ``region_default.npz``, another preset ``name`` as ``region_<name>.npz``.
-    Raises :class:`RegionFileError` naming the preset when none is shipped.
+    For the paper's system ``kind`` picks one of :data:`REGION_KINDS`:
+    ``"nominal"`` (the default), ``"margin"`` (stable with a decay-rate
+    margin), ``"robust"`` (stable for every grid of the uncertainty range) or
+    ``"adaptive"`` (the grid inductance as an input), shipped as
+    ``region_<kind>.npz``. Raises :class:`RegionFileError` naming the preset
+    when none is shipped.
     """
     name = "paper" if params is None else system_of(params)
     data = Path(str(resources.files("cisopt") / "data"))
+    if kind not in REGION_KINDS:
+        raise RegionFileError(f"kind must be one of {REGION_KINDS}; got {kind!r}")
+    if kind != "nominal":
+        if name != "paper":
+            raise RegionFileError(f"a {kind} region is shipped for the paper's system only; "
+                                  f"got system {name!r}")
+        return data / f"region_{kind}.npz"
     path = data / ("region_default.npz" if name == "paper" else f"region_{name}.npz")
     if not path.is_file():
         shipped = sorted(p.stem.removeprefix("region_") for p in data.glob("region_*.npz"))
@@ -426,11 +451,13 @@ class StabilityRegion:
         """
         path = Path(path)
         name = f"region model {str(path)!r}"
-        header, arrays, sha = read_hashed_npz(
-            path, "meta", schema=REGION_SCHEMA, what="region model", error=RegionFileError,
-            header_fields=_HEADER_FIELDS,
-            old_schema_hint=(" (an older cisopt's format, whose hash does not cover tau and "
-                             "the header; retrain it with `cisopt train-region`)"))
+        header, arrays, sha = _read_region_file(path)
+        if header["schema"] == ADAPTIVE_SCHEMA:
+            # a grid-adaptive region, conditioned on the grid inductance of ``params``
+            # (default: its nominal system's): usable wherever a region is
+            adaptive = GridAdaptiveRegion._from_file(path, header, arrays, sha)
+            return adaptive.at_system(params)
+        _check_fields(name, header, _HEADER_FIELDS)
 
         def invalid(reason: str) -> RegionFileError:
             return RegionFileError(f"{name} is invalid: {reason}")
@@ -509,6 +536,254 @@ class StabilityRegion:
                     return (f"domain {axis} [{lo!r}, {hi!r}] reaches beyond the box it was "
                             f"trained on ({rng!r}, metadata.config.{axis}_range)")
         return ""
+
+
+def _read_region_file(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray], str]:
+    return read_hashed_npz(
+        path, "meta", schema=(REGION_SCHEMA, ADAPTIVE_SCHEMA), what="region model",
+        error=RegionFileError,
+        old_schema_hint=(" (an older cisopt's format, whose hash does not cover tau and "
+                         "the header; retrain it with `cisopt train-region`)"))
+
+
+def _check_fields(name: str, header: dict[str, Any], wanted: tuple[str, ...]) -> None:
+    missing = [k for k in wanted if k not in header]
+    extra = sorted(k for k in header if k not in wanted)
+    if missing or extra:
+        raise RegionFileError(f"{name} is invalid: header fields missing {missing}, "
+                              f"unexpected {extra[:5]}")
+
+
+@dataclass
+class GridAdaptiveRegion:
+    """DNN2 with the grid inductance as a fourth input: ``(vd, id, iq, Lg) -> logit``.
+
+    The *adaptive* form of a region that holds over an uncertain grid
+    (:func:`cisopt.region.train_adaptive_region`): trained on labels of the
+    ground truth at each ``Lg`` of ``lg_range`` (robust over the grid
+    resistance ``rg_range``), calibrated and falsified per ``Lg`` slice with
+    one ``tau`` for all. A filter conditions it on its own estimate of the
+    grid: :meth:`at` folds a fixed ``Lg`` into the first layer's bias and
+    returns an ordinary 3-input :class:`StabilityRegion` (the same projectors,
+    CasADi export and checks apply), at the cost of one small matrix product.
+
+    Attributes:
+        weights: Affine layers; the first maps the 4 standardized inputs.
+        in_mean, in_std: Standardization of (vd, id, iq, Lg) (shape ``(4,)``).
+        activation, tau, params, metadata: As :class:`StabilityRegion`;
+            ``params`` is the nominal system (its ``Lg`` the default condition).
+        domain: The (vd, id, iq) training box.
+        lg_range: The grid inductances (H) the region was trained for;
+            :meth:`at` refuses any other.
+        rg_range: The grid resistances (Ohm) it holds for (robustly).
+
+    Example:
+        >>> from cisopt.region import default_region_path
+        >>> a = GridAdaptiveRegion.load(default_region_path(kind="adaptive"))
+        >>> a.at(25e-3).params.Lg
+        0.025
+    """
+
+    weights: list[tuple[np.ndarray, np.ndarray]]
+    in_mean: np.ndarray
+    in_std: np.ndarray
+    activation: str = "tanh"
+    tau: float = 0.5
+    params: VSCParams = field(default_factory=VSCParams)
+    metadata: dict[str, Any] = field(default_factory=dict)
+    domain: tuple[tuple[float, float], ...] = DEFAULT_DOMAIN
+    lg_range: tuple[float, float] = (12e-3, 32e-3)
+    rg_range: tuple[float, float] = (0.0, 0.5)
+
+    def __post_init__(self) -> None:
+        self.in_mean = _finite_float64("in_mean", self.in_mean, 1)
+        self.in_std = _finite_float64("in_std", self.in_std, 1)
+        if self.in_mean.shape != (4,) or self.in_std.shape != (4,):
+            raise CisoptError(f"in_mean and in_std of a grid-adaptive region must have shape "
+                              f"(4,); got {self.in_mean.shape} and {self.in_std.shape}")
+        if not np.all(self.in_std > 0.0):
+            raise CisoptError(f"in_std must be > 0 (a scale); got {self.in_std.tolist()}")
+        layers = list(self.weights)
+        if not layers or len(layers[0]) != 2:
+            raise CisoptError("weights must hold at least one (W, b) layer")
+        W0 = _finite_float64("W0", layers[0][0], 2)
+        if W0.shape[1] != 4:
+            raise CisoptError(f"W0 of a grid-adaptive region must map 4 inputs (vd, id, iq, Lg); "
+                              f"got shape {W0.shape}")
+        b0 = _finite_float64("b0", layers[0][1], 1)
+        self.weights = [(W0, b0), *layers[1:]]
+        lo, hi = (float(x) for x in self.lg_range)
+        rlo, rhi = (float(x) for x in self.rg_range)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+            raise CisoptError(f"lg_range must be (low, high) with 0 < low < high (H); got "
+                              f"{self.lg_range!r}")
+        if not (math.isfinite(rlo) and math.isfinite(rhi) and 0.0 <= rlo <= rhi):
+            raise CisoptError(f"rg_range must be (low, high) with 0 <= low <= high (Ohm); got "
+                              f"{self.rg_range!r}")
+        self.lg_range, self.rg_range = (lo, hi), (rlo, rhi)
+        # every other check (layers, tau, activation, domain, params) is StabilityRegion's
+        mid = self._fold(0.5 * (lo + hi), {})
+        self.tau = mid.tau
+        self.weights = [(W0, b0), *mid.weights[1:]]
+        self._sha = content_sha256(*self._content())
+
+    def at(self, Lg: float) -> StabilityRegion:
+        """The region for grid inductance ``Lg`` (H): a 3-input :class:`StabilityRegion`.
+
+        Its ``params`` are the nominal system with this ``Lg``; its metadata
+        says which adaptive region it came from. ``Lg`` outside
+        :attr:`lg_range` raises :class:`CisoptError` (no statement is made
+        for a grid the region was not trained for).
+        """
+        lg = float(Lg)
+        lo, hi = self.lg_range
+        if not (math.isfinite(lg) and lo <= lg <= hi):
+            raise CisoptError(f"Lg must be within the adaptive region's range [{lo:g}, {hi:g}] H; "
+                              f"got {Lg!r}")
+        origin = {"Lg": lg, "lg_range": list(self.lg_range), "rg_range": list(self.rg_range),
+                  "sha256": self._sha}
+        return self._fold(lg, {**self.metadata, "adaptive": origin})
+
+    def _fold(self, lg: float, metadata: dict[str, Any]) -> StabilityRegion:
+        W0, b0 = self.weights[0]
+        x4 = (lg - self.in_mean[3]) / self.in_std[3]
+        folded = [(W0[:, :3].copy(), np.asarray(b0, dtype=np.float64) + W0[:, 3] * x4),
+                  *self.weights[1:]]
+        return StabilityRegion(
+            weights=folded, in_mean=self.in_mean[:3].copy(), in_std=self.in_std[:3].copy(),
+            activation=self.activation, tau=self.tau, params=self.params.replace(Lg=lg),
+            metadata=metadata, domain=self.domain)
+
+    def at_system(self, params: VSCParams | None) -> StabilityRegion:
+        """:meth:`at` the ``Lg`` of ``params`` (default: the nominal system's).
+
+        ``params`` must equal the nominal system except in ``Lg`` (and an
+        ``Rg`` within :attr:`rg_range`); anything else raises
+        :class:`RegionFileError`.
+        """
+        if params is None:
+            return self.at(self.params.Lg)
+        diff = [k for k, v in self.params.to_dict().items()
+                if k not in ("Lg", "Rg") and getattr(params, k) != v]
+        lo, hi = self.rg_range
+        if diff or not lo <= params.Rg <= hi:
+            detail = ", ".join(f"{k}: file {getattr(self.params, k)!r} vs requested "
+                               f"{getattr(params, k)!r}" for k in (diff or ["Rg"]))
+            raise RegionFileError(
+                f"the grid-adaptive region was trained for other system parameters ({detail}); "
+                f"it adapts to Lg in [{self.lg_range[0]:g}, {self.lg_range[1]:g}] H and Rg in "
+                f"[{lo:g}, {hi:g}] Ohm only")
+        return self.at(params.Lg)
+
+    def logit(self, ops: object, lg: object) -> np.ndarray:
+        """Raw logit at points ``(n, 3)`` with grid inductances ``lg`` ``(n,)`` (H)."""
+        o = as_operating_points(ops)
+        x = np.column_stack([o, np.broadcast_to(np.asarray(lg, dtype=float), (len(o),))])
+        h = (x - self.in_mean) / self.in_std
+        act, _ = _ACT[self.activation]
+        for W, b in self.weights[:-1]:
+            h = act(h @ W.T + b)
+        W, b = self.weights[-1]
+        return (h @ W.T + b)[:, 0]
+
+    # ------------------------------------------------------ persistence
+    def _content(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        arrays: dict[str, np.ndarray] = {"in_mean": self.in_mean, "in_std": self.in_std}
+        for k, (W, b) in enumerate(self.weights):
+            arrays[f"W{k}"] = np.asarray(W, dtype=np.float64)
+            arrays[f"b{k}"] = np.asarray(b, dtype=np.float64)
+        header = {
+            "schema": ADAPTIVE_SCHEMA,
+            "n_layers": len(self.weights),
+            "activation": self.activation,
+            "tau": self.tau,
+            "params": self.params.to_dict(),
+            "domain": {axis: list(pair) for axis, pair in zip(_AXES, self.domain, strict=True)},
+            "grid": {"input": "Lg", "lg_range": list(self.lg_range),
+                     "rg_range": list(self.rg_range)},
+            "metadata": self.metadata,
+        }
+        return header, arrays
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the whole content (as :attr:`StabilityRegion.sha256`)."""
+        return content_sha256(*self._content())
+
+    def save(self, path: str | Path) -> Path:
+        """Write one versioned ``.npz`` file (schema :data:`ADAPTIVE_SCHEMA`)."""
+        path = Path(path)
+        write_hashed_npz(path, "meta", *self._content())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> GridAdaptiveRegion:
+        """Read a grid-adaptive region file (refusals as :meth:`StabilityRegion.load`)."""
+        path = Path(path)
+        header, arrays, sha = _read_region_file(path)
+        if header["schema"] != ADAPTIVE_SCHEMA:
+            raise RegionFileError(f"region model {str(path)!r} is not grid-adaptive (schema "
+                                  f"{header['schema']!r}); train one with `cisopt train-region "
+                                  f"--grid adaptive`")
+        return cls._from_file(path, header, arrays, sha)
+
+    @classmethod
+    def _from_file(cls, path: Path, header: dict[str, Any], arrays: dict[str, np.ndarray],
+                   sha: str) -> GridAdaptiveRegion:
+        name = f"region model {str(path)!r}"
+        _check_fields(name, header, _ADAPTIVE_FIELDS)
+
+        def invalid(reason: str) -> RegionFileError:
+            return RegionFileError(f"{name} is invalid: {reason}")
+
+        n = header["n_layers"]
+        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
+            raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
+        wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
+        if set(arrays) != wanted:
+            raise invalid(f"arrays missing {sorted(wanted - set(arrays))}, unexpected "
+                          f"{sorted(set(arrays) - wanted)[:5]} (for n_layers = {n})")
+        for k, a in arrays.items():
+            if a.dtype != np.float64:
+                raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
+        dom, grid = header["domain"], header["grid"]
+        if not (isinstance(dom, dict) and sorted(dom) == sorted(_AXES)):
+            raise invalid(f"domain must be a table with keys {list(_AXES)}; got {dom!r}")
+        if not (isinstance(grid, dict) and grid.get("input") == "Lg"
+                and sorted(grid) == ["input", "lg_range", "rg_range"]):
+            raise invalid(f"grid must be a table {{input: 'Lg', lg_range, rg_range}}; got {grid!r}")
+        try:
+            region = cls(
+                weights=[(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)],
+                in_mean=arrays["in_mean"], in_std=arrays["in_std"],
+                activation=header["activation"], tau=header["tau"],
+                params=VSCParams.from_dict(header["params"]), metadata=header["metadata"],
+                domain=tuple(dom[axis] for axis in _AXES),
+                lg_range=tuple(grid["lg_range"]), rg_range=tuple(grid["rg_range"]))
+        except Exception as exc:  # any refusal of the content
+            raise invalid(" ".join(str(exc).split())) from None
+        probe = region._fold(region.params.Lg if region.lg_range[0] <= region.params.Lg
+                             <= region.lg_range[1] else region.lg_range[0], region.metadata)
+        reason = probe._contradiction()
+        if reason:
+            raise invalid(reason)
+        if region.sha256 != sha:
+            raise invalid("header fields are not in the form cisopt writes")
+        return region
+
+
+def load_region(path: str | Path, params: VSCParams | None = None
+                ) -> StabilityRegion | GridAdaptiveRegion:
+    """Read any region file as what it is: a :class:`StabilityRegion` or grid-adaptive one.
+
+    (:meth:`StabilityRegion.load` reads both too, conditioning an adaptive
+    one on the ``Lg`` of ``params``.)
+    """
+    path = Path(path)
+    header, arrays, sha = _read_region_file(path)
+    if header["schema"] == ADAPTIVE_SCHEMA:
+        return GridAdaptiveRegion._from_file(path, header, arrays, sha)
+    return StabilityRegion.load(path, params)
 
 
 def load_default_region(params: VSCParams | None = None) -> StabilityRegion:

@@ -15,7 +15,40 @@ def metrics_lines(region: StabilityRegion) -> list[str]:
     cal = m.get("calibration", {})
     out.append(f"tau = {region.tau:.6g} (calibrated: no truly unstable calibration point "
                "at or above it)")
-    if cal:
+    gt = region.metadata.get("ground_truth")
+    if isinstance(gt, dict):
+        req = gt.get("requirement") or {}
+        grids = gt.get("grids")
+        txt = (f"ground truth: max Re(lambda) <= -{req.get('sigma', 0):g} 1/s"
+               if req.get("sigma") else "ground truth: max Re(lambda) < 0")
+        if req.get("zeta_min"):
+            txt += f", damping ratio >= {req['zeta_min']:g}"
+        if isinstance(grids, dict) and "lg_min" in grids:
+            txt += (f"; for every grid of Lg {1e3 * grids['lg_min']:g}-{1e3 * grids['lg_max']:g} "
+                    f"mH x Rg {grids['rg_min']:g}-{grids['rg_max']:g} Ohm "
+                    f"({grids['n_lg']} x {grids['n_rg']} lattice)")
+        elif isinstance(grids, dict) and "lg_slices" in grids:
+            sl = grids["lg_slices"]
+            txt += (f"; grid-adaptive: Lg input over {1e3 * sl[0]:g}-{1e3 * sl[-1]:g} mH "
+                    f"({len(sl)} label slices), robust over Rg {grids['rg_range'][0]:g}-"
+                    f"{grids['rg_range'][1]:g} Ohm")
+        out.append(txt)
+    wc = m.get("worst_case")
+    if wc:
+        out.append(f"worst grid over the lattice ({wc['n']} points): largest Lg "
+                   f"{100 * wc['worst_at_lg_max']:.1f} %, smallest Lg "
+                   f"{100 * wc['worst_at_lg_min']:.1f} %, interior "
+                   f"{100 * wc['worst_interior']:.2f} %; a label the ends alone would get wrong: "
+                   f"{100 * wc['label_differs_from_ends_only']:.2f} %")
+    if cal and "n" not in cal:
+        out.append(f"calibration on {cal.get('n_slices')} Lg slices: stable share given up "
+                   f"{100 * cal.get('stable_share_given_up', float('nan')):.3f} % at tau")
+        fal = cal.get("falsification") or []
+        if fal:
+            found = sum(r["rounds"][0]["unstable"] for r in fal if r.get("rounds"))
+            out.append(f"falsification on the learned boundary of every slice: {found} truly "
+                       f"unstable found in the first rounds; tau -> {cal['tau']:.6g}")
+    elif cal:
         out.append(f"calibration ({cal['n']} uniform + {cal.get('n_boundary', 0)} boundary "
                    "points): stable share given up "
                    f"{100 * cal['stable_share_given_up']:.3f} % at tau vs "

@@ -1,0 +1,271 @@
+"""Filters under an uncertain grid: the information boundary, grid beliefs, adaptive regions.
+
+Independent numbers: the folded adaptive region against the 4-input network
+evaluated by hand, the robust labels against per-grid eigenvalues, the
+guard's networks against the circuit of each believed grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from cisopt.baselines import Droop
+from cisopt.envs import (
+    ESSFrequencyEnv,
+    EstimatedBelief,
+    InformedBelief,
+    NominalBelief,
+    RangeBelief,
+    SafetyFilter,
+    make_filter,
+)
+from cisopt.errors import CisoptError, InvalidParameterError
+from cisopt.model import GridFollowingVSC, GridSet, VSCParams, grid_thevenin
+from cisopt.region import (
+    DNN2Config,
+    GridAdaptiveRegion,
+    RegionFileError,
+    RegionTrainConfig,
+    StabilityRegion,
+    load_region,
+    train_adaptive_region,
+    train_region,
+)
+
+TINY = dict(train_dnn1=False, n_uniform=3000, n_boundary_seeds=3000, n_calibration=1000,
+            n_calibration_boundary_seeds=1000, n_evaluation=1000, falsify_points=1000,
+            dnn2=DNN2Config(hidden=(16, 16), epochs=4))
+
+
+@pytest.fixture(scope="module")
+def adaptive() -> GridAdaptiveRegion:
+    return train_adaptive_region(RegionTrainConfig(grid_uncertainty="adaptive", n_lg=3, **TINY))
+
+
+@pytest.fixture(scope="module")
+def robust() -> StabilityRegion:
+    return train_region(RegionTrainConfig(grid_uncertainty="robust", n_lg=3, **TINY))
+
+
+# ------------------------------------------------------------ adaptive region
+def _logit4(a: GridAdaptiveRegion, ops: np.ndarray, lg: float) -> np.ndarray:
+    """The 4-input network by hand: standardize, tanh layers, one logit."""
+    x = np.column_stack([ops, np.full(len(ops), lg)])
+    h = (x - a.in_mean) / a.in_std
+    for W, b in a.weights[:-1]:
+        h = np.tanh(h @ W.T + b)
+    W, b = a.weights[-1]
+    return (h @ W.T + b)[:, 0]
+
+
+def test_folded_region_equals_the_four_input_network(adaptive):
+    rng = np.random.default_rng(3)
+    ops = np.column_stack([rng.uniform(100, 200, 500), rng.uniform(-20, 20, 500),
+                           rng.uniform(-20, 20, 500)])
+    for lg in (12e-3, 17.3e-3, 32e-3):
+        r = adaptive.at(lg)
+        assert r.params.Lg == lg and r.tau == adaptive.tau
+        np.testing.assert_allclose(r.logit(ops), _logit4(adaptive, ops, lg), rtol=0, atol=1e-10)
+        np.testing.assert_allclose(adaptive.logit(ops, lg), _logit4(adaptive, ops, lg),
+                                   atol=1e-12)
+
+
+def test_adaptive_region_refuses_a_grid_it_was_not_trained_for(adaptive):
+    for bad in (11e-3, 33e-3, math.nan):
+        with pytest.raises(CisoptError, match="Lg must be within"):
+            adaptive.at(bad)
+
+
+def test_adaptive_file_round_trip_and_every_verb_reads_it(adaptive, tmp_path):
+    path = adaptive.save(tmp_path / "region_adaptive.npz")
+    back = load_region(path)
+    assert isinstance(back, GridAdaptiveRegion) and back.sha256 == adaptive.sha256
+    # StabilityRegion.load (what --model does) conditions it on the Lg of the system
+    r = StabilityRegion.load(path, VSCParams(Lg=25e-3))
+    assert r.params.Lg == 25e-3
+    assert StabilityRegion.load(path).params.Lg == adaptive.params.Lg
+    with pytest.raises(RegionFileError, match="adapts to Lg"):
+        StabilityRegion.load(path, VSCParams(Lg=25e-3, kp_pll=6.0))
+    with pytest.raises(RegionFileError, match="not grid-adaptive"):
+        GridAdaptiveRegion.load(StabilityRegion.load(path).save(tmp_path / "plain.npz"))
+
+
+def test_adaptive_file_tampered_is_refused(adaptive, tmp_path):
+    path = adaptive.save(tmp_path / "a.npz")
+    with np.load(path) as d:
+        members = {k: d[k] for k in d.files}
+    members["W0"] = members["W0"] * 1.01
+    np.savez(tmp_path / "t.npz", **members)
+    with pytest.raises(RegionFileError, match="SHA-256"):
+        load_region(tmp_path / "t.npz")
+
+
+def test_adaptive_calibration_holds_on_its_slices(adaptive):
+    """On every calibration slice, no sampled point of the learned boundary is truly unstable."""
+    cal = adaptive.metadata["metrics"]["calibration"]
+    assert cal["tau"] == adaptive.tau
+    last = {}
+    for rep in cal["falsification"]:
+        last[rep["Lg"]] = rep
+    assert len(last) == cal["n_slices"] == 5
+    for rep in last.values():
+        assert rep["tau_out"] <= adaptive.tau
+
+
+# ------------------------------------------------------------ robust region
+def test_robust_region_metadata_records_the_truth(robust):
+    gt = robust.metadata["ground_truth"]
+    assert gt["grids"]["lg_min"] == 12e-3 and gt["grids"]["lg_max"] == 32e-3
+    assert robust.metadata["metrics"]["worst_case"]["n"] > 0
+
+
+def test_robust_labels_are_the_and_over_grids():
+    from cisopt.region import ground_truth
+
+    cfg = RegionTrainConfig(grid_uncertainty="robust", n_lg=3, n_rg=2, train_dnn1=False)
+    truth = ground_truth(cfg)
+    rng = np.random.default_rng(0)
+    ops = np.column_stack([rng.uniform(120, 190, 400), rng.uniform(-20, 20, 400),
+                           rng.uniform(-20, 20, 400)])
+    want = np.ones(len(ops), bool)
+    for lg in (12e-3, 22e-3, 32e-3):
+        for rg in (0.0, 0.5):
+            A = GridFollowingVSC(VSCParams(Lg=lg, Rg=rg)).closed_loop_matrix(ops)
+            want &= np.linalg.eigvals(A).real.max(axis=1) < 0
+    np.testing.assert_array_equal(truth.stable(ops), want)
+
+
+def test_config_refuses_margin_with_gnc_labels():
+    with pytest.raises(InvalidParameterError, match="label_source = 'eigen'"):
+        RegionTrainConfig(margin=1.0, label_source="dnn1-gnc")
+    with pytest.raises(InvalidParameterError, match="grid_uncertainty"):
+        RegionTrainConfig(grid_uncertainty="robst")
+    with pytest.raises(InvalidParameterError, match="lg_range"):
+        RegionTrainConfig(lg_range=(0.0, 0.03))
+
+
+# ------------------------------------------------------------ beliefs
+def test_range_belief_networks_span_the_box():
+    nets = RangeBelief(VSCParams(), GridSet()).networks()
+    want = {complex(rg, 2 * math.pi * 50 * lg) for lg in (12e-3, 22e-3, 32e-3)
+            for rg in (0.0, 0.5)}
+    got = {complex(n.impedance) for n in nets}
+    assert len(got) == 6
+    for z in want:
+        assert min(abs(z - g) for g in got) < 1e-9
+
+
+def test_guard_is_safe_for_every_believed_grid():
+    """A robust filter's executed action keeps the post-action vd in range through every grid."""
+    env = ESSFrequencyEnv(scenario="uncertain-grid")
+    belief = RangeBelief(VSCParams(), GridSet())
+    f = SafetyFilter(env, "limits", grid=belief)
+    f.reset(seed=5)
+    lim = env.limits
+    for _ in range(20):
+        m = env.measure()
+        _, _, term, trunc, info = f.step(np.array([1.0, -1.0], dtype=np.float32))
+        P, Q = info["projection"].executed
+        for net in belief.networks():
+            vg = net.source_from_measurement(m.vd, m.p, m.q)
+            vd = net.pcc_voltage(vg, P, Q)
+            assert vd is not None and lim.v_min <= vd <= lim.v_max
+        if term or trunc:
+            break
+
+
+def test_make_filter_refuses_mismatched_knowledge(adaptive, robust):
+    env = ESSFrequencyEnv()
+    with pytest.raises(InvalidParameterError, match="knowledge must be one of"):
+        make_filter(env, knowledge="clairvoyant")
+    with pytest.raises(InvalidParameterError, match="grid-adaptive region"):
+        make_filter(env, knowledge="adaptive", region=robust)
+    with pytest.raises(InvalidParameterError, match="GridAdaptiveRegion"):
+        EstimatedBelief(VSCParams(), robust)
+
+
+def test_informed_belief_reads_the_true_grid(adaptive):
+    env = ESSFrequencyEnv(scenario="line-trip")
+    f = make_filter(env, knowledge="informed", region=adaptive)
+    f.reset(seed=2)
+    for _ in range(50):
+        grid = env.grid
+        _, _, term, trunc, info = f.step(np.zeros(2, dtype=np.float32))
+        assert info["projection"].grid["lg_true"] == grid[0]
+        assert info["grid"] == grid
+        assert f.projector.region.params.Lg >= grid[0]
+        if term or trunc:
+            break
+
+
+# ------------------------------------------------------------ the information boundary
+class PortOnly(gym.Env):
+    """An environment that exposes a converter's port and nothing else.
+
+    Any other attribute — the true grid, the scenario ahead, the network —
+    raises, so a filter that runs on it provably reads none of them.
+    """
+
+    _allowed = ("measure", "action_to_power", "power_to_action", "as_executed", "limits",
+                "region")
+
+    def __init__(self, env: ESSFrequencyEnv) -> None:
+        self.__dict__["_env"] = env
+        self.action_space = env.action_space
+        self.observation_space = env.observation_space
+
+    def __getattr__(self, name: str):
+        if name in PortOnly._allowed:
+            return getattr(self.__dict__["_env"], name)
+        raise AssertionError(f"the filter read {name!r}, which a converter cannot know")
+
+    @property
+    def unwrapped(self):
+        return self
+
+    def reset(self, *, seed=None, options=None):
+        return self.__dict__["_env"].reset(seed=seed, options=options)
+
+    def step(self, action):
+        return self.__dict__["_env"].step(action)
+
+
+@pytest.mark.parametrize("knowledge", ["nominal", "robust", "adaptive"])
+def test_no_filter_reads_the_hidden_state(knowledge, adaptive, robust):
+    env = PortOnly(ESSFrequencyEnv(scenario="line-trip"))
+    region = {"nominal": None, "robust": robust, "adaptive": adaptive}[knowledge]
+    f = make_filter(env, "bisection", knowledge=knowledge, region=region)
+    ctrl = Droop(k_p=10_000.0, k_q=0.0)
+    obs, _ = f.reset(seed=7)
+    for _ in range(15):
+        obs, _, term, trunc, info = f.step(np.asarray(ctrl.act(obs), dtype=np.float32))
+        if term or trunc:
+            break
+
+
+def test_the_informed_yardstick_is_the_one_that_reads_the_truth(adaptive):
+    env = PortOnly(ESSFrequencyEnv(scenario="line-trip"))
+    assert InformedBelief.reads_truth and not NominalBelief.reads_truth
+    f = make_filter(env, knowledge="informed", region=adaptive)
+    f.reset(seed=7)
+    with pytest.raises(AssertionError, match="'grid'"):
+        f.step(np.zeros(2, dtype=np.float32))
+
+
+def test_estimated_belief_interval_and_guard_use_only_measurements(adaptive):
+    env = ESSFrequencyEnv(scenario="uncertain-grid")
+    f = make_filter(env, knowledge="adaptive", region=adaptive)
+    f.reset(seed=11)
+    for _ in range(30):
+        _, _, term, trunc, info = f.step(np.array([0.5, -0.8], dtype=np.float32))
+        g = info["projection"].grid
+        assert 12e-3 - 1e-12 <= g["lg_low"] <= g["lg_estimate"] <= g["lg_high"] <= 32e-3 + 1e-12
+        # the projector's region is conditioned on the interval's upper end (rounded up)
+        assert f.projector.region.params.Lg >= g["lg_high"] - 1e-12
+        if term or trunc:
+            break
+    assert grid_thevenin(VSCParams()).Z == pytest.approx(2 * math.pi * 50 * 20e-3)
