@@ -699,6 +699,31 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_grid(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest, write_sidecar
+    from cisopt.projection import bench_grid, format_grid_table, grid_rows_as_dicts
+    from cisopt.region import REGION_KINDS, default_region_path, load_region
+
+    out = output_file("--output", args.output, sidecar=True) if args.output else None
+    regions = {}
+    for kind in REGION_KINDS:
+        path = default_region_path(kind=kind)
+        if path.is_file():
+            regions[kind] = load_region(path)
+    t0 = time.perf_counter()
+    rows = bench_grid(regions, n=args.n, seed=args.seed, method=args.method)
+    print(format_grid_table(rows))
+    print(f"\n{args.n} uniform tentative points of the domain, projected by {args.method}, "
+          f"labelled by eigenvalues of each grid (worst over Rg in {{0, 0.5}} Ohm): share "
+          f"truly unstable; seed {args.seed}; {time.perf_counter() - t0:.1f} s")
+    if out is not None:
+        out.write_text(json.dumps(grid_rows_as_dicts(rows), indent=2) + "\n")
+        write_sidecar(out, build_manifest(kind="bench-grid", seed=args.seed, config={
+            "n": args.n, "method": args.method,
+            "regions": {k: r.sha256 for k, r in regions.items()}}))
+    return 0
+
+
 #: AgentConfig fields and the train-agent options that set them.
 _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--seed",
                   "gamma": "--gamma", "noise_sigma0": "--noise",
@@ -1062,7 +1087,7 @@ def _parser_train_agent(sub) -> None:
 def _parser_bench(sub) -> None:
     from cisopt.projection import PROJECTORS
 
-    p = sub.add_parser("bench", help="benchmarks (bench projection)",
+    p = sub.add_parser("bench", help="benchmarks (bench projection, bench grid)",
                        description="Benchmarks that print their figures.")
     bsub = p.add_subparsers(dest="bench", metavar="WHAT")
     bsub.required = True
@@ -1088,6 +1113,21 @@ def _parser_bench(sub) -> None:
     _add_model_option(b)
     _add_param_option(b)
     b.set_defaults(func=_cmd_bench)
+    g = bsub.add_parser(
+        "grid",
+        help="projected points labelled under every grid of the uncertainty range",
+        description="Project uniform tentative operating points onto the shipped nominal, "
+        "margin, robust and grid-adaptive regions and label each projected point by the "
+        "eigenvalues of every grid of Lg 12-32 mH x Rg {0, 0.5} Ohm: the share truly "
+        "unstable per region and grid.",
+    )
+    g.add_argument("--n", type=_int_in(1, MAX_BENCH_N), default=1500,
+                   help="tentative points (default 1500)")
+    g.add_argument("--seed", type=_SEED, default=0, help="seed of the points (default 0)")
+    g.add_argument("--method", default="bisection", choices=list(PROJECTORS),
+                   help="projector (default bisection)")
+    g.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")
+    g.set_defaults(func=_cmd_bench_grid)
 
 
 def build_parser() -> argparse.ArgumentParser:

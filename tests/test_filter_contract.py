@@ -131,7 +131,9 @@ class TruthOnly:
 
     def __init__(self, env: ESSFrequencyEnv) -> None:
         self.params, self.limits, self.region = env.params, env.limits, env.region
-        self.network = env.network
+        # the nominal system and the scenario's name are public; the true grid of every
+        # step comes with the scenario (hidden truth, the bound's documented privilege)
+        self.vsc, self.scenario_name = env.vsc, env.scenario_name
         self._scenario = env.scenario()
 
     def scenario(self):

@@ -38,6 +38,7 @@ from cisopt.model.elements import (
     make_network,
     make_outer_loop,
 )
+from cisopt.model.estimate import GridEstimate, GridEstimator
 from cisopt.model.gnc import (
     DEFAULT_FULL_FREQS,
     PAPER_BAND_FREQS,
@@ -101,6 +102,7 @@ from cisopt.model.vsc import (
 
 __all__ = [
     "AxisRange", "CurrentReference", "DEFAULT_GRID_SET", "GridSet", "GroundTruth",
+    "GridEstimate", "GridEstimator",
     "RequirementResult", "StabilityRequirement", "min_damping", "DCLink",
     "DEFAULT_FULL_FREQS", "DEFAULT_SYSTEM",
     "EigenResult", "Element", "FeedForward", "GNCResult", "GRID_PRESETS", "GridFollowingVSC",

@@ -24,6 +24,7 @@ from cisopt.projection.base import (
     Status,
 )
 from cisopt.projection.bisection import BisectionProjector
+from cisopt.projection.grid_bench import bench_grid, format_grid_table, grid_rows_as_dicts
 from cisopt.projection.nlp import NLPProjector
 from cisopt.projection.oracle import OracleProjector
 from cisopt.projection.qp import QPProjector
@@ -72,7 +73,10 @@ __all__ = [
     "Projector",
     "QPProjector",
     "Status",
+    "bench_grid",
     "bench_projection",
+    "format_grid_table",
+    "grid_rows_as_dicts",
     "dense_polar_projection",
     "exact_distances",
     "format_table",
