@@ -1,9 +1,13 @@
 """One interface for every controller that `compare` runs.
 
 A controller maps the environment's observation to a normalized action.
-``reset(env)`` is called at the start of each episode with the (unwrapped)
-environment, so that clairvoyant baselines (the MPC bound) can read the
-scenario; causal controllers ignore it.
+``reset(env)`` is called at the start of each episode. A causal controller
+(``clairvoyant = False``, the default) gets a
+:class:`~cisopt.envs.ConverterView` — what a converter's controller can
+know: its measurements, its limits and the nominal parameters — and any
+other attribute raises. Only a controller that declares ``clairvoyant =
+True`` (the MPC bound, labelled so) gets the environment itself, hidden
+truth included.
 """
 
 from __future__ import annotations
@@ -21,9 +25,11 @@ class Controller(ABC):
 
     #: Registry name of the controller.
     name: str = "controller"
+    #: Given the environment's hidden truth at ``reset`` (a labelled bound only).
+    clairvoyant: bool = False
 
     def reset(self, env: Any) -> None:  # noqa: B027 - optional hook
-        """Called at the start of an episode with the unwrapped environment."""
+        """Called at the start of an episode: a ConverterView, or the environment if clairvoyant."""
 
     @abstractmethod
     def act(self, obs: np.ndarray) -> np.ndarray:

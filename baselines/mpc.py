@@ -26,7 +26,10 @@ One CasADi/IPOPT problem chooses every (P_t, Q_t) at once:
 
 the same admissible set the filtered agents face, evaluated at the
 operating point that actually occurs (``v_t`` is the post-action PCC
-voltage). ``|.|`` is written with slacks. It is a lower bound on the max and
+voltage; ``X`` is the true grid of step t), and the same circuit with the
+*next* step's source and grid at this injection, ``w_t`` in
+``[v_min, v_max]`` (the converter measures again before it acts: no
+collapse in between). ``|.|`` is written with slacks. It is a lower bound on the max and
 mean |df| that any safe controller can reach on the episode - up to local
 optimality of IPOPT on this non-convex problem, which is warm-started from
 zero power (feasible whenever the grid voltage itself is in range).
@@ -43,6 +46,11 @@ from cisopt.model import pcc_equation
 
 __all__ = ["ClairvoyantMPC"]
 
+#: Distance from the nose of the PV curve the plan keeps, ``2 v^2 - (vg^2 + 2 a) >=
+#: NOSE_MARGIN vg^2`` (i.e. ``sqrt(disc)``): without it the optimum sits on the nose,
+#: where the float32 action's rounding alone collapses the PCC voltage.
+NOSE_MARGIN = 0.01
+
 
 class ClairvoyantMPC(Controller):
     """Open-loop optimal plan of the whole episode, replayed step by step.
@@ -58,6 +66,8 @@ class ClairvoyantMPC(Controller):
     """
 
     name = "mpc"
+
+    clairvoyant = True
 
     def __init__(self, max_iter: int = 3000, logit_margin: float = 1e-3) -> None:
         self.max_iter = int(max_iter)
@@ -78,16 +88,17 @@ class ClairvoyantMPC(Controller):
         scen = env.scenario()
         # the true grid of every step (hidden truth: the bound is clairvoyant)
         Zs = [grid_thevenin(env.vsc.replace(Lg=float(lg), Rg=float(rg))).impedance
-              for lg, rg in zip(scen.lg[:T], scen.rg[:T], strict=True)]
+              for lg, rg in zip(scen.lg[:T + 1], scen.rg[:T + 1], strict=True)]
         regions = self._regions(env, scen.lg[:T])
         dp = np.asarray(scen.dp[:T], dtype=float)
-        vg = np.asarray(scen.vg[:T], dtype=float)
+        vg = np.asarray(scen.vg[:T + 1], dtype=float)
         a, b = p.step_gains(lim.dt)
         opti = ca.Opti()
         pdis = opti.variable(T)
         pch = opti.variable(T)
         q = opti.variable(T)
         v = opti.variable(T)
+        w = opti.variable(T)  # the next measurement: this injection, the next step's source
         s = opti.variable(T)
         df = opti.variable(T + 1)
         soc = opti.variable(T + 1)
@@ -100,7 +111,12 @@ class ClairvoyantMPC(Controller):
             # |v^2 - Z S| = vg v, on the high-voltage root the circuit settles on
             (lhs, rhs), (lhs2, rhs2) = pcc_equation(v[t], P[t], q[t], vg[t], Zs[t])
             opti.subject_to(lhs == rhs)
-            opti.subject_to(lhs2 >= rhs2)
+            opti.subject_to(lhs2 >= rhs2 + NOSE_MARGIN * vg[t] ** 2)
+            # the converter measures again before the next action: the same injection must
+            # still have a PCC voltage in range at the next source and grid (no collapse)
+            (lhs, rhs), (lhs2, rhs2) = pcc_equation(w[t], P[t], q[t], vg[t + 1], Zs[t + 1])
+            opti.subject_to(lhs == rhs)
+            opti.subject_to(lhs2 >= rhs2 + NOSE_MARGIN * vg[t + 1] ** 2)
             opti.subject_to(P[t] ** 2 + q[t] ** 2 <= ((lim.i_max - 1e-3) * v[t]) ** 2)
             f, logit_tau = regions[t]
             opti.subject_to(f(ca.vertcat(v[t], P[t] / v[t], q[t] / v[t]))
@@ -112,9 +128,11 @@ class ClairvoyantMPC(Controller):
         opti.subject_to(opti.bounded(-lim.q_max, q, lim.q_max))
         # small margins so that float32 actions and solver tolerances stay inside
         opti.subject_to(opti.bounded(lim.v_min + 0.01, v, lim.v_max - 0.01))
+        opti.subject_to(opti.bounded(lim.v_min + 0.01, w, lim.v_max - 0.01))
         opti.subject_to(opti.bounded(lim.soc_min, soc, lim.soc_max))
         opti.minimize(ca.sum1(s) + 1e-9 * ca.sumsqr(pdis + pch))
-        opti.set_initial(v, vg)
+        opti.set_initial(v, vg[:T])
+        opti.set_initial(w, vg[1:])
         opti.set_initial(soc, scen.soc0)
         opti.set_initial(pdis, 0.0)
         opti.set_initial(pch, 0.0)

@@ -596,6 +596,8 @@ def _cmd_region(args: argparse.Namespace) -> int:
         _image_file("--plot", args.plot)
     if args.roc:
         _image_file("--roc", args.roc)
+    if args.grid_plot:
+        _image_file("--grid-plot", args.grid_plot)
     if args.scan:
         input_file("--scan", args.scan)
     if not args.plot and (args.scan or args.projections is not None):
@@ -616,6 +618,17 @@ def _cmd_region(args: argparse.Namespace) -> int:
             projections = slice_projections(region, args.vd, args.projections or None)
         path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
                            projections=projections)
+        print(f"wrote {path}", file=sys.stderr)
+    if args.grid_plot:
+        from cisopt.region import default_region_path, load_region
+        from cisopt.region.plot import plot_grid_dependence
+
+        regions = {"this model": region}
+        for kind in ("robust", "adaptive"):
+            path = default_region_path(kind=kind)
+            if path.is_file() and str(path) != str(args.model or ""):
+                regions[kind] = load_region(path)
+        path = plot_grid_dependence(args.grid_plot, region.params, regions=regions)
         print(f"wrote {path}", file=sys.stderr)
     if args.roc:
         from cisopt.region import RegionTrainConfig, evaluation_set
@@ -1010,6 +1023,10 @@ def _parser_region(sub) -> None:
                    "paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")
+    p.add_argument("--grid-plot", metavar="PNG",
+                   help="PNG file: how the true stability boundary moves with the grid "
+                   "inductance (12-32 mH), with the learned boundaries of this model and of the "
+                   "shipped robust and grid-adaptive ones")
     from cisopt.projection import PROJECTORS, SLICE_METHODS
 
     p.add_argument("--projections", nargs="*", metavar="METHOD", choices=list(PROJECTORS),

@@ -26,7 +26,7 @@ from cisopt.envs.ess_frequency import (
     Scenario,
     vd_from_obs,
 )
-from cisopt.envs.interface import ConverterPort, Measurement
+from cisopt.envs.interface import ConverterPort, ConverterView, Measurement
 from cisopt.envs.scenarios import (
     SCENARIOS,
     GridDrift,
@@ -49,6 +49,7 @@ __all__ = [
     "NominalBelief",
     "RangeBelief",
     "ConverterPort",
+    "ConverterView",
     "ESSFrequencyEnv",
     "FilterOutcome",
     "FrequencyParams",

@@ -20,7 +20,7 @@ import numpy as np
 
 from cisopt.model import OperatingLimits
 
-__all__ = ["Measurement", "ConverterPort"]
+__all__ = ["Measurement", "ConverterPort", "ConverterView"]
 
 
 @dataclass(frozen=True)
@@ -60,3 +60,30 @@ class ConverterPort(Protocol):
 
     def as_executed(self, P: float, Q: float) -> tuple[float, float]:
         """(P, Q) as the environment will execute it (after the action's float32 round trip)."""
+
+
+class ConverterView:
+    """A causal controller's view of an environment: its port and the nominal parameters.
+
+    Exposes :meth:`measure`, the power <-> action conversion, ``limits``, the
+    frequency parameters ``params``, the nominal converter-grid system
+    ``vsc`` and its region ``region`` — nothing else. Any other attribute
+    (the true grid, the scenario ahead) raises :class:`AttributeError`
+    naming it, so a controller given this view provably reads no hidden state.
+    """
+
+    _PUBLIC = ("measure", "action_to_power", "power_to_action", "as_executed", "limits",
+               "params", "vsc", "region", "action_space", "observation_space")
+
+    def __init__(self, env: object) -> None:
+        object.__setattr__(self, "_env", env)
+
+    def __getattr__(self, name: str):
+        if name in ConverterView._PUBLIC:
+            return getattr(object.__getattribute__(self, "_env"), name)
+        raise AttributeError(
+            f"{name!r} is not part of what a converter's controller can know (measurements, "
+            f"limits, nominal parameters); a clairvoyant bound sets clairvoyant = True")
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("a ConverterView is read-only")

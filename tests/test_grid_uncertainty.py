@@ -269,3 +269,65 @@ def test_estimated_belief_interval_and_guard_use_only_measurements(adaptive):
         if term or trunc:
             break
     assert grid_thevenin(VSCParams()).Z == pytest.approx(2 * math.pi * 50 * 20e-3)
+
+
+# ------------------------------------------------------------ controllers' view
+def test_a_causal_controller_sees_no_hidden_state():
+    from cisopt.envs import ConverterView
+
+    env = ESSFrequencyEnv(scenario="uncertain-grid")
+    env.reset(seed=3)
+    view = ConverterView(env)
+    assert view.limits is env.limits and view.vsc is env.vsc
+    assert view.measure() == env.measure()
+    for hidden in ("grid", "network", "scenario", "_network", "np_random"):
+        with pytest.raises(AttributeError, match="what a converter's controller can know"):
+            getattr(view, hidden)
+    with pytest.raises(AttributeError, match="read-only"):
+        view.limits = None
+
+
+def test_compare_gives_the_truth_only_to_a_clairvoyant_controller():
+    from cisopt.baselines import ClairvoyantMPC, Controller, NoESS
+
+    assert ClairvoyantMPC.clairvoyant and not NoESS.clairvoyant
+    assert not Controller.clairvoyant
+
+
+def test_true_margin_percentile_keeps_a_collapse():
+    from cisopt.benchmark.summary import summarize
+
+    rows = [{"controller": "no-ess", "episode": 0, "step": k, "df": 0.0, "reward": 0.0,
+             "projected": False, "latency_ms": 0.0, "filter_ms": 0.0, "outside_s": False,
+             "truly_stable": k != 0, "true_margin": -math.inf if k == 0 else 1.0 + k,
+             "collapse": k == 0, "projector_moved": False, "guard_scaled": False,
+             "distance": 0.0, "fallback": False, "soc": 0.5, "current": 1.0}
+            for k in range(200)]
+    s = summarize(rows, ("no-ess",), margin=2.5)[0]
+    assert s["true_margin_min"] == -math.inf
+    assert s["true_margin_p1"] == 2.0  # the 1st percentile of {-inf, 2, ..., 200}: an element
+    assert s["steps_below_margin"] == 2  # -inf and 2.0 are below 2.5 1/s
+
+
+def test_compare_runs_a_grid_scenario_and_counts_by_the_truth():
+    from cisopt.benchmark import CompareConfig, compare
+
+    res = compare(CompareConfig(scenario="line-trip", controllers=(
+        "droop+bisection", "droop+robust", "droop+adaptive", "droop+informed"), episodes=2,
+        episode_steps=12, figures=False, backend="serial", margin=0.05))
+    by = {s["controller"]: s for s in res.summary}
+    assert by["droop+robust"]["filter"] == "bisection/robust"
+    for name in ("droop+robust", "droop+adaptive", "droop+informed"):
+        assert by[name]["steps_truly_unstable"] == 0, name
+        assert by[name]["true_margin_min"] > 0.0, name
+    rows = [r for r in res.rows if r["controller"] == "droop+adaptive"]
+    # the filter's own estimate is recorded beside the truth it never saw
+    assert all(r["lg_low"] <= r["lg_estimate"] <= r["lg_high"] for r in rows)
+    assert 0.0 <= by["droop+adaptive"]["estimate_coverage"] <= 1.0
+    assert math.isnan(by["droop+robust"]["estimate_coverage"])
+    # the truth column is the scenario's grid of each step
+    for ep in (0, 1):
+        lgs = [r["lg_true"] for r in res.rows
+               if r["controller"] == "droop+bisection" and r["episode"] == ep]
+        assert all(12e-3 <= lg <= 32e-3 for lg in lgs)
+    assert res.config.scenario == "line-trip" and res.manifest["config"]["margin"] == 0.05

@@ -25,7 +25,7 @@ from cisopt.benchmark.config import CompareConfig, system_and_region
 from cisopt.benchmark.controllers import CONTROLLERS, make_controller, policy_path
 from cisopt.benchmark.output import CompareResult
 from cisopt.benchmark.summary import summarize
-from cisopt.envs import ESSFrequencyEnv, make_filter
+from cisopt.envs import ConverterView, ESSFrequencyEnv, make_filter
 from cisopt.errors import InvalidParameterError
 from cisopt.manifest import build_manifest
 from cisopt.parallel import check_backend, map_cells
@@ -49,7 +49,8 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
     ctrl = make_controller(controller, cfg)
     seed = cfg["seed"] + episode
     obs, _ = env.reset(seed=seed)
-    ctrl.reset(base)
+    # a causal controller sees what a converter can know; only a labelled bound sees the truth
+    ctrl.reset(base if getattr(ctrl, "clairvoyant", False) else ConverterView(base))
     rows, traces = [], []
     for step in range(cfg["episode_steps"]):
         dp = base.disturbance

@@ -84,8 +84,8 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
             "steps_outside_s_tau": int(sum(r["outside_s"] for r in rs)),
             "steps_truly_unstable": int(sum(not r["truly_stable"] for r in rs)),
             "true_margin_min": float(tm.min()),
-            "true_margin_p1": float(np.percentile(tm, 1)) if np.isfinite(tm).all()
-            else float(np.percentile(np.where(np.isfinite(tm), tm, -1e300), 1)),
+            # an element of the sample (no interpolation: a collapse stays -inf)
+            "true_margin_p1": float(np.percentile(tm, 1, method="lower")),
             "steps_below_margin": int(below.sum()),
             "estimate_abs_err_mh": float(np.mean([abs(r["lg_estimate"] - r["lg_true"])
                                                   for r in est]) * 1e3) if est else math.nan,

@@ -138,6 +138,11 @@ def plot_grid_dependence(path: str | Path, params: VSCParams | None = None, *,
     ID, IQ = np.meshgrid(g, g)
     cmap = plt.get_cmap("viridis")
     fig, axes = plt.subplots(1, len(vds), figsize=(5.2 * len(vds), 4.8), squeeze=False)
+    fixed_styles = [("k", "--"), ("tab:red", ":"), ("tab:purple", "-.")]
+    styles: dict[str, tuple[str, str]] = {}
+    for name, reg in (regions or {}).items():
+        if not isinstance(reg, GridAdaptiveRegion):
+            styles[name] = fixed_styles[len(styles) % len(fixed_styles)]
     for ax, vd in zip(axes[0], vds, strict=True):
         ops = np.column_stack([np.full(ID.size, vd), ID.ravel(), IQ.ravel()])
         for k, lg in enumerate(lgs):
@@ -145,25 +150,25 @@ def plot_grid_dependence(path: str | Path, params: VSCParams | None = None, *,
             m = eigen_stability(ops, params.replace(Lg=lg)).margin.reshape(ID.shape)
             ax.contour(ID, IQ, m, levels=[0.0], colors=[c], linewidths=1.6)
             ax.plot([], [], color=c, label=f"truth, Lg = {1e3 * lg:g} mH")
-            for reg in (regions or {}).values():
+            for name, reg in (regions or {}).items():
                 if isinstance(reg, GridAdaptiveRegion):
-                    z = reg.at(lg).margin(ops).reshape(ID.shape)
+                    z, col, ls = reg.at(lg).margin(ops), c, "--"
                 elif k == 0:
-                    z = reg.margin(ops).reshape(ID.shape)
+                    (col, ls), z = styles[name], reg.margin(ops)
                 else:
                     continue
-                z = np.where(np.isfinite(z), z, -50.0)
-                col = c if isinstance(reg, GridAdaptiveRegion) else "k"
-                ax.contour(ID, IQ, z, levels=[0.0], colors=[col], linewidths=1.0,
-                           linestyles="--")
+                z = np.where(np.isfinite(z), z, -50.0).reshape(ID.shape)
+                ax.contour(ID, IQ, z, levels=[0.0], colors=[col], linewidths=1.2,
+                           linestyles=ls)
         for name, reg in (regions or {}).items():
-            ax.plot([], [], color="k" if not isinstance(reg, GridAdaptiveRegion) else "grey",
-                    ls="--", label=f"learned: {name}")
-        ax.set_title(f"vd = {vd:g} V", fontsize=10)
+            col, ls = styles.get(name, ("grey", "--"))
+            extra = " (per Lg, in its colour)" if isinstance(reg, GridAdaptiveRegion) else ""
+            ax.plot([], [], color=col, ls=ls, label=f"learned: {name}{extra}")
+        ax.set_title(f"vd = {vd:g} V (stable: above / left of each line)", fontsize=10)
         ax.set_xlabel("id (A)")
         ax.set_ylabel("iq (A)")
         ax.set_aspect("equal")
-    axes[0][-1].legend(fontsize=7, loc="lower left")
+    axes[0][0].legend(fontsize=7, loc="upper left")
     fig.suptitle("The converter-grid stability boundary moves with the grid inductance")
     path = Path(path)
     fig.savefig(path, dpi=110, bbox_inches="tight")
