@@ -619,6 +619,22 @@ def _cmd_region(args: argparse.Namespace) -> int:
         path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
                            projections=projections)
         print(f"wrote {path}", file=sys.stderr)
+    if args.margin is not None:
+        from cisopt.model import GroundTruth, StabilityRequirement
+        from cisopt.region import RegionTrainConfig, evaluation_set
+
+        cfg = RegionTrainConfig.from_dict(region.metadata.get("config", {}))
+        req = StabilityRequirement(args.margin)
+        ops, truth = evaluation_set(cfg, region.params,
+                                    truth=GroundTruth(region.params, req))
+        admitted = region.is_safe(ops)
+        missing = admitted & ~truth.ok
+        print(f"against {req.describe()} ({len(ops)} held-out points, nominal grid): the "
+              f"model admits {int(admitted.sum())}, of which {int(missing.sum())} "
+              f"({100 * missing.sum() / max(admitted.sum(), 1):.2f} %) miss the margin; "
+              f"smallest true margin of an admitted point "
+              f"{float(truth.margin[admitted].min()) if admitted.any() else float('nan'):.4f} "
+              "1/s")
     if args.grid_plot:
         from cisopt.region import default_region_path, load_region
         from cisopt.region.plot import plot_grid_dependence
@@ -1023,6 +1039,11 @@ def _parser_region(sub) -> None:
                    "paper's four)")
     p.add_argument("--scan", help="a scan .npz whose operating points are drawn on the slices")
     p.add_argument("--roc", help="PNG file for the ROC and PR curves")
+    p.add_argument("--margin", type=_real_in(0.0, 1e4, hi_open=True, unit="1/s"),
+                   metavar="SIGMA",
+                   help="also score the model against 'stable with margin' (every pole at "
+                   "Re(lambda) <= -SIGMA 1/s) on its held-out evaluation points: how many of "
+                   "the points it admits miss the margin")
     p.add_argument("--grid-plot", metavar="PNG",
                    help="PNG file: how the true stability boundary moves with the grid "
                    "inductance (12-32 mH), with the learned boundaries of this model and of the "

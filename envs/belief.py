@@ -90,6 +90,16 @@ class GridBelief:
         """The projector's region for this step (``None``: keep its own)."""
         return None
 
+    def contingencies(self) -> list[Thevenin]:
+        """Grids the post-action injection must merely *survive* (a voltage exists).
+
+        A grid the filter does not believe is present now but that may appear
+        before the next measurement (a line trip): the guard demands only that
+        the PCC voltage still exists there with the source sagged by the
+        filter's ``vg_margin`` — no collapse — not the full admissibility.
+        """
+        return []
+
     def info(self) -> dict[str, float]:
         """What the belief holds now, for the filter's outcome (numbers only)."""
         return {}
@@ -160,12 +170,20 @@ class EstimatedBelief(GridBelief):
     the README), and the voltage guard checks a lattice of the interval.
     While the data do not identify the grid the interval is the prior box
     and the filter is the robust one over it.
+
+    ``secure=True`` (default) makes the prior box's lattice
+    :meth:`contingencies`: a line trip between two measurements cannot be
+    seen before it happens, so the injection must keep a PCC voltage (no
+    collapse) on every grid of the box as well — N-1 security against
+    collapse, while admissibility (voltage range, current, stability) follows
+    the estimate. Measured without it (uniform random actions, ``line-trip``):
+    PCC-voltage collapses on the steps that follow an undetected trip.
     """
 
     name = "estimate"
 
     def __init__(self, nominal: VSCParams, adaptive: GridAdaptiveRegion, *,
-                 estimator: Any = None) -> None:
+                 estimator: Any = None, secure: bool = True) -> None:
         if not isinstance(adaptive, GridAdaptiveRegion):
             raise InvalidParameterError(
                 f"the estimate belief needs a GridAdaptiveRegion (a region file trained with "
@@ -179,6 +197,8 @@ class EstimatedBelief(GridBelief):
         self.estimator = estimator or GridEstimator(
             nominal, GridSet(lo, hi, rlo, rhi))
         self._cache: dict[float, StabilityRegion] = {}
+        self.secure = bool(secure)
+        self._box = _lattice_networks(nominal, (lo, hi), (rlo, rhi)) if self.secure else []
         self.reset()
 
     def reset(self) -> None:
@@ -194,6 +214,10 @@ class EstimatedBelief(GridBelief):
         """See :meth:`GridBelief.networks`."""
         e = self._est
         return _lattice_networks(self.nominal, (e.lg_low, e.lg_high), (e.rg_low, e.rg_high))
+
+    def contingencies(self) -> list[Thevenin]:
+        """The prior box's lattice when ``secure`` (see the class doc)."""
+        return self._box
 
     def region(self) -> StabilityRegion:
         """See :meth:`GridBelief.region`."""

@@ -271,16 +271,24 @@ class SafetyFilter(gym.Wrapper):
 
         Admissible through every grid of the belief: for each, the Thevenin
         source implied by the measurement, ``vg' = |vd - Z (P + j Q) / vd|``,
-        then the post-action point through that grid.
+        then the post-action point through that grid; and, through every
+        contingency grid of the belief, a PCC voltage at all (no collapse)
+        with that source sagged by ``vg_margin``.
         """
         nets = [(net, net.source_from_measurement(m.vd, m.p, m.q))
                 for net in self.grid.networks()]
+        # grids that may appear before the next measurement: no collapse there
+        spares = [(net, net.source_from_measurement(m.vd, m.p, m.q) * (1.0 - self.vg_margin))
+                  for net in self.grid.contingencies()]
         P, Q = executed
         lim = self.projector.limits
 
         def ok(p: float, q: float) -> bool:
             # checked as executed: after the float32 round trip of the action
             p, q = self._port.as_executed(p, q)
+            for net, vg in spares:
+                if net.pcc_voltage(vg, p, q) is None:
+                    return False
             for net, vg in nets:
                 # still solvable if the grid voltage sags by vg_margin (closed form, cheap)
                 if net.pcc_voltage(vg * (1.0 - self.vg_margin), p, q) is None:

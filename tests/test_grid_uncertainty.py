@@ -331,3 +331,64 @@ def test_compare_runs_a_grid_scenario_and_counts_by_the_truth():
                if r["controller"] == "droop+bisection" and r["episode"] == ep]
         assert all(12e-3 <= lg <= 32e-3 for lg in lgs)
     assert res.config.scenario == "line-trip" and res.manifest["config"]["margin"] == 0.05
+
+
+# ------------------------------------------------------------ CLI
+def test_cli_region_margin_scores_the_shipped_margin_model(capsys):
+    from cisopt.cli import main
+    from cisopt.region import default_region_path
+
+    assert main(["region", "--margin", "1", "--model",
+                 str(default_region_path(kind="margin"))]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "of which 0 (0.00 %) miss the margin" in line
+
+
+def test_cli_train_region_grid_and_margin_flags(tmp_path, capsys):
+    from cisopt.cli import main
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text("train_dnn1 = false\nn_uniform = 2000\nn_boundary_seeds = 2000\n"
+                   "n_calibration = 500\nn_calibration_boundary_seeds = 500\n"
+                   "n_evaluation = 500\nfalsify_points = 500\nn_lg = 3\n"
+                   "lg_range = [0.014, 0.026]\n[dnn2]\nhidden = [8]\nepochs = 2\n")
+    out = tmp_path / "r.npz"
+    assert main(["train-region", "--config", str(cfg), "--grid", "adaptive", "--margin", "0.2",
+                 "--output", str(out)]) == 0
+    a = load_region(out)
+    assert isinstance(a, GridAdaptiveRegion) and a.lg_range == (0.014, 0.026)
+    assert a.metadata["ground_truth"]["requirement"]["sigma"] == 0.2
+    text = capsys.readouterr().out
+    assert "grid-adaptive: Lg input over 14-26 mH" in text
+    assert main(["train-region", "--config", str(cfg), "--grid", "robust",
+                 "--output", str(tmp_path / "b.npz")]) == 0
+    assert "for every grid of Lg 14-26 mH" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("knowledge,scenario", [
+    ("nominal", "nominal"), ("margin", "nominal"), ("robust", "uncertain-grid"),
+    ("robust", "line-trip"), ("adaptive", "drift"), ("informed", "line-trip")])
+def test_conformance_of_every_knowledge_on_its_scenarios(knowledge, scenario):
+    """The shipped filters pass the public safety-filter check under a moving true grid."""
+    from cisopt.testing import check_safety_filter
+
+    f = make_filter(ESSFrequencyEnv(scenario=scenario), "bisection", knowledge=knowledge)
+    counts = check_safety_filter(f, steps=30, seed=4)
+    assert sum(counts.values()) >= 1
+
+
+def test_shipped_robust_and_adaptive_regions_hold_for_every_grid_of_the_range():
+    """Projected points are truly stable for every grid of 12-32 mH x {0, 0.5} Ohm (seed 7)."""
+    from cisopt.projection import bench_grid
+    from cisopt.region import default_region_path
+
+    regions = {k: load_region(default_region_path(kind=k)) for k in ("robust", "adaptive")}
+    rows = bench_grid(regions, n=150, seed=7, lgs=(12e-3, 19e-3, 25e-3, 32e-3))
+    assert {r.region for r in rows} == {"robust", "adaptive (Lg known)",
+                                        "adaptive (Lg unknown: 32 mH)"}
+    for r in rows:
+        assert r.unstable_share == 0.0 and r.min_margin > 0.0, r
+    # and the nominal region does not: the failure the robust forms exist for
+    nominal = bench_grid({"nominal": load_region(default_region_path())}, n=150, seed=7,
+                         lgs=(28e-3,), rgs=(0.0,))
+    assert nominal[0].unstable_share > 0.1

@@ -169,5 +169,9 @@ def _agent_policies(config: CompareConfig) -> dict[str, Any]:
         trained = pol.config
         out[name] = {"policy": str(path), "sha256": pol.sha256,
                      "trained_behind": pol.projector, "run_behind": spec.projector,
-                     "trained_on": trained.get("system", "paper"), "run_on": config.system}
+                     "trained_on": trained.get("system", "paper"), "run_on": config.system,
+                     "trained_scenario": trained.get("scenario", "nominal"),
+                     "run_scenario": config.scenario,
+                     "trained_knowledge": trained.get("knowledge", "nominal"),
+                     "run_knowledge": spec.knowledge}
     return out
