@@ -392,3 +392,24 @@ def test_shipped_robust_and_adaptive_regions_hold_for_every_grid_of_the_range():
     nominal = bench_grid({"nominal": load_region(default_region_path())}, n=150, seed=7,
                          lgs=(28e-3,), rgs=(0.0,))
     assert nominal[0].unstable_share > 0.1
+
+
+def test_adaptive_guard_survives_a_trip_to_any_grid_of_the_box():
+    """N-1: after the action, every grid of the box still has a PCC voltage (source sagged 8 %)."""
+    env = ESSFrequencyEnv(scenario="line-trip")
+    f = make_filter(env, knowledge="adaptive")
+    spares = f.grid.contingencies()
+    assert len(spares) == 6 and f.grid.secure
+    rng = np.random.default_rng(1)
+    f.reset(seed=9)
+    for _ in range(25):
+        m = env.measure()
+        _, _, term, trunc, info = f.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        P, Q = info["projection"].executed
+        for net in spares:
+            vg = net.source_from_measurement(m.vd, m.p, m.q) * (1 - f.vg_margin)
+            assert net.pcc_voltage(vg, P, Q) is not None
+        assert not info["violations"]["voltage_collapse"]
+        if term or trunc:
+            break
+    assert RangeBelief(VSCParams()).contingencies() == []

@@ -9,6 +9,7 @@ within-step traces and the provenance; :meth:`CompareResult.save` writes
 from __future__ import annotations
 
 import csv
+import math
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,8 +65,20 @@ class CompareResult:
         return out
 
     def table(self) -> str:
-        """The summary as a Markdown table (what the CLI prints)."""
-        return markdown_table(self.summary)
+        """The summary as a Markdown table (what the CLI prints).
+
+        With a filter that estimates the grid, a second table: the mean
+        absolute error of its ``Lg`` estimate and the share of steps whose
+        interval held the true ``Lg``.
+        """
+        text = markdown_table(self.summary)
+        est = [s for s in self.summary if math.isfinite(s.get("estimate_abs_err_mh", math.nan))]
+        if est:
+            text += ("\n\n| controller | grid estimate: mean \\|Lg error\\| (mH) | steps whose "
+                     "interval holds the true Lg |\n|---|---|---|\n")
+            text += "\n".join(f"| {s['controller']} | {s['estimate_abs_err_mh']:.2f} | "
+                               f"{100 * s['estimate_coverage']:.1f} % |" for s in est)
+        return text
 
     def save(self, output: str | Path, *, figures: bool | None = None) -> list[Path]:
         """Write results, summary, manifest (and figures) to ``output``; return the paths."""
