@@ -93,10 +93,11 @@ class GridBelief:
     def contingencies(self) -> list[Thevenin]:
         """Grids the post-action injection must merely *survive* (a voltage exists).
 
-        A grid the filter does not believe is present now but that may appear
-        before the next measurement (a line trip): the guard demands only that
-        the PCC voltage still exists there with the source sagged by the
-        filter's ``vg_margin`` — no collapse — not the full admissibility.
+        A grid that may appear before the next measurement (a line trip, not
+        seen before it happens): the guard demands only that the PCC voltage
+        still exists there — no collapse — for the most pessimistic source the
+        believed grids imply from the measurement, sagged by the filter's
+        ``vg_margin``; not the full admissibility. Default: none.
         """
         return []
 
@@ -143,20 +144,28 @@ class RangeBelief(GridBelief):
     The guard checks a 3 x 2 lattice of the box (both ends and the middle of
     the ``Lg`` range, both ends of the ``Rg`` range); the stability region
     itself is the robust one, trained on the whole lattice of its file.
+    ``secure=True`` (default) also makes the lattice :meth:`contingencies`:
+    a grid that is constant is not a grid that cannot trip.
     """
 
     name = "range"
 
-    def __init__(self, nominal: VSCParams, grids: GridSet = DEFAULT_GRID_SET) -> None:
+    def __init__(self, nominal: VSCParams, grids: GridSet = DEFAULT_GRID_SET, *,
+                 secure: bool = True) -> None:
         if not isinstance(grids, GridSet):
             raise InvalidParameterError(f"grids must be a GridSet; got {type(grids).__name__}")
         self.grids = grids
+        self.secure = bool(secure)
         self._nets = _lattice_networks(nominal, (grids.lg_min, grids.lg_max),
                                        (grids.rg_min, grids.rg_max))
 
     def networks(self) -> list[Thevenin]:
         """See :meth:`GridBelief.networks`."""
         return self._nets
+
+    def contingencies(self) -> list[Thevenin]:
+        """The same lattice when ``secure``: a trip from one grid of the box to another."""
+        return self._nets if self.secure else []
 
 
 class EstimatedBelief(GridBelief):
@@ -241,14 +250,15 @@ class InformedBelief(GridBelief):
     ``lambda: env.unwrapped.grid``). The region is the adaptive one at the
     true ``Lg`` (rounded up to :data:`LG_QUANTUM`); the guard uses the true
     network. No converter can do this; the row says what not knowing the
-    grid costs.
+    grid costs. Like the others (``secure=True``) it does not know a trip
+    before it happens: the box's lattice is its :meth:`contingencies`.
     """
 
     name = "informed"
     reads_truth = True
 
     def __init__(self, nominal: VSCParams, adaptive: GridAdaptiveRegion,
-                 truth: Callable[[], tuple[float, float]]) -> None:
+                 truth: Callable[[], tuple[float, float]], *, secure: bool = True) -> None:
         if not isinstance(adaptive, GridAdaptiveRegion):
             raise InvalidParameterError(
                 f"the informed belief needs a GridAdaptiveRegion; got {type(adaptive).__name__}")
@@ -257,6 +267,9 @@ class InformedBelief(GridBelief):
         self._truth = truth
         self._cache: dict[float, StabilityRegion] = {}
         self._grid = (nominal.Lg, nominal.Rg)
+        self.secure = bool(secure)
+        lo, hi = adaptive.lg_range
+        self._box = _lattice_networks(nominal, (lo, hi), adaptive.rg_range) if secure else []
 
     def update(self, m: Measurement) -> None:
         """See :meth:`GridBelief.update`."""
@@ -274,6 +287,10 @@ class InformedBelief(GridBelief):
         if r is None:
             r = self._cache[lg] = self.adaptive.at(lg)
         return r
+
+    def contingencies(self) -> list[Thevenin]:
+        """The box's lattice when ``secure``: knowing the grid now is not knowing its trips."""
+        return self._box
 
     def info(self) -> dict[str, float]:
         """See :meth:`GridBelief.info`."""

@@ -272,14 +272,17 @@ class SafetyFilter(gym.Wrapper):
         Admissible through every grid of the belief: for each, the Thevenin
         source implied by the measurement, ``vg' = |vd - Z (P + j Q) / vd|``,
         then the post-action point through that grid; and, through every
-        contingency grid of the belief, a PCC voltage at all (no collapse)
-        with that source sagged by ``vg_margin``.
+        contingency grid of the belief (a trip before the next measurement), a
+        PCC voltage at all (no collapse) with the smallest of those sources
+        sagged by ``vg_margin``.
         """
         nets = [(net, net.source_from_measurement(m.vd, m.p, m.q))
                 for net in self.grid.networks()]
-        # grids that may appear before the next measurement: no collapse there
-        spares = [(net, net.source_from_measurement(m.vd, m.p, m.q) * (1.0 - self.vg_margin))
-                  for net in self.grid.contingencies()]
+        # grids that may appear before the next measurement (a trip): the source stays what
+        # the present grid implies (its most pessimistic value over the believed grids),
+        # sagged by vg_margin, and the PCC voltage must still exist there
+        vg_spare = min(vg for _, vg in nets) * (1.0 - self.vg_margin)
+        spares = [(net, vg_spare) for net in self.grid.contingencies()]
         P, Q = executed
         lim = self.projector.limits
 

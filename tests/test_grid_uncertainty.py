@@ -406,10 +406,13 @@ def test_adaptive_guard_survives_a_trip_to_any_grid_of_the_box():
         m = env.measure()
         _, _, term, trunc, info = f.step(rng.uniform(-1, 1, 2).astype(np.float32))
         P, Q = info["projection"].executed
+        # the source the present (believed) grids imply, sagged: the trip keeps the source
+        vg = min(n.source_from_measurement(m.vd, m.p, m.q) for n in f.grid.networks())
         for net in spares:
-            vg = net.source_from_measurement(m.vd, m.p, m.q) * (1 - f.vg_margin)
-            assert net.pcc_voltage(vg, P, Q) is not None
+            assert net.pcc_voltage(vg * (1 - f.vg_margin), P, Q) is not None
         assert not info["violations"]["voltage_collapse"]
         if term or trunc:
             break
-    assert RangeBelief(VSCParams()).contingencies() == []
+    assert len(RangeBelief(VSCParams()).contingencies()) == 6
+    assert RangeBelief(VSCParams(), secure=False).contingencies() == []
+    assert NominalBelief(VSCParams()).contingencies() == []

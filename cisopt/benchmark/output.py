@@ -9,8 +9,8 @@ within-step traces and the provenance; :meth:`CompareResult.save` writes
 from __future__ import annotations
 
 import csv
-import math
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
