@@ -197,6 +197,13 @@ class EstimatedBelief(GridBelief):
             raise InvalidParameterError(
                 f"the estimate belief needs a GridAdaptiveRegion (a region file trained with "
                 f"`cisopt train-region --grid adaptive`); got {type(adaptive).__name__}")
+        req = (adaptive.metadata.get("ground_truth") or {}).get("requirement") or {}
+        if req.get("sigma") or req.get("zeta_min"):
+            # plain stability shrinks as Lg grows (measured); stability with a margin does not
+            raise InvalidParameterError(
+                "the estimate belief conditions on the upper end of its Lg interval, which is "
+                "the worst case for plain stability only; this adaptive region was trained with "
+                f"a margin ({req}): train it with --margin 0")
         from cisopt.model import GridEstimator
 
         self.nominal = nominal

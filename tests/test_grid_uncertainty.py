@@ -416,3 +416,14 @@ def test_adaptive_guard_survives_a_trip_to_any_grid_of_the_box():
     assert len(RangeBelief(VSCParams()).contingencies()) == 6
     assert RangeBelief(VSCParams(), secure=False).contingencies() == []
     assert NominalBelief(VSCParams()).contingencies() == []
+
+
+def test_estimate_belief_refuses_an_adaptive_region_with_a_margin(adaptive):
+    """Margin sets are not nested in Lg: the interval's upper end is no worst case for them."""
+    import copy
+
+    marg = copy.copy(adaptive)
+    marg.metadata = {**adaptive.metadata,
+                     "ground_truth": {"requirement": {"sigma": 1.0, "zeta_min": 0.0}}}
+    with pytest.raises(InvalidParameterError, match="margin"):
+        EstimatedBelief(VSCParams(), marg)
