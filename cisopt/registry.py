@@ -26,6 +26,10 @@ group                       object an entry point names
                             LabelResult`` (validated ``(n, 3)`` points, a
                             ``GridFollowingVSC``)
 ``cisopt.systems``          a :class:`~cisopt.model.systems.SystemPreset`
+``cisopt.scenarios``        a :class:`~cisopt.envs.GridScenario` subclass
+                            (how the true grid moves)
+``cisopt.grid_beliefs``     a :class:`~cisopt.envs.GridBelief` subclass
+                            (what a filter believes about the grid)
 ==========================  ===============================================
 
 A plug-in that fails to load is not silently dropped: reading the registry
