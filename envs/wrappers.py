@@ -370,8 +370,11 @@ def make_filter(env: gym.Env, projector: str = "bisection", *, knowledge: str = 
     port = env.unwrapped
     kind, belief = FILTER_KNOWLEDGE[knowledge]
     if region is None:
-        region = getattr(port, "region", None) if kind == "nominal" else \
-            load_region(default_region_path(kind=kind))
+        own = getattr(port, "region", None)
+        # the shipped region of that kind for the nominal system (refused by name where
+        # none is shipped: the margin, robust and adaptive ones exist for the paper's only)
+        region = own if kind == "nominal" else load_region(default_region_path(
+            own.params if own is not None else None, kind=kind))
     elif not isinstance(region, (StabilityRegion, GridAdaptiveRegion)):
         region = load_region(region)
     nominal = options.pop("nominal", None)

@@ -427,3 +427,16 @@ def test_estimate_belief_refuses_an_adaptive_region_with_a_margin(adaptive):
                      "ground_truth": {"requirement": {"sigma": 1.0, "zeta_min": 0.0}}}
     with pytest.raises(InvalidParameterError, match="margin"):
         EstimatedBelief(VSCParams(), marg)
+
+
+def test_a_shipped_uncertainty_region_is_never_borrowed_from_another_system():
+    from cisopt.benchmark import CompareConfig, compare
+    from cisopt.model import system_params
+
+    env = ESSFrequencyEnv(vsc=system_params("pq"), scenario="uncertain-grid")
+    with pytest.raises(RegionFileError, match="paper's system only"):
+        make_filter(env, knowledge="robust")
+    with pytest.raises(RegionFileError, match="paper's system only"):
+        compare(CompareConfig(system="pq", scenario="uncertain-grid",
+                              controllers=("droop+robust",), episodes=1, episode_steps=2,
+                              figures=False))

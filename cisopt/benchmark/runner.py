@@ -118,6 +118,7 @@ def compare(config: CompareConfig | None = None, *,
     """
     config = config or CompareConfig()
     check_backend(config.backend)
+    _check_filter_regions(config)
     agents = _agent_policies(config)
     cfg = config.to_dict()
     cells = [(cfg, name, k) for name in config.controllers for k in range(config.episodes)]
@@ -141,6 +142,24 @@ def compare(config: CompareConfig | None = None, *,
     manifest["region"] = {"path": cfg.get("region") or "shipped", "sha256": region.sha256,
                           "tau": region.tau, "system": config.system}
     return CompareResult(config, rows, summary, traces, status, wall, manifest)
+
+
+def _check_filter_regions(config: CompareConfig) -> None:
+    """Refuse, before any episode, a filter whose shipped region does not exist for the system."""
+    from cisopt.envs import FILTER_KNOWLEDGE
+    from cisopt.model import system_params
+    from cisopt.region import default_region_path
+
+    params = system_params(config.system)
+    for name in config.controllers:
+        spec = CONTROLLERS[name]
+        kind = FILTER_KNOWLEDGE.get(spec.knowledge, ("nominal",))[0]
+        if spec.projector and kind != "nominal":
+            path = default_region_path(params, kind=kind)
+            if not path.is_file():
+                raise InvalidParameterError(
+                    f"controllers: {name} needs the shipped {kind} region ({path.name}), which "
+                    "is missing; train it with `cisopt train-region`")
 
 
 def _agent_policies(config: CompareConfig) -> dict[str, Any]:
