@@ -153,21 +153,19 @@ class ClairvoyantMPC(Controller):
     @staticmethod
     def _regions(env: Any, lgs: np.ndarray) -> list[tuple[Any, float]]:
         """``(CasADi logit, logit tau)`` of the stability constraint of each step."""
-        if getattr(env, "scenario_name", "nominal") == "nominal":
-            f = env.region.to_casadi()
-            return [(f, env.region.logit_tau)] * len(lgs)
+        from cisopt.envs import condition_lg
         from cisopt.region import GridAdaptiveRegion, default_region_path
 
         path = default_region_path(kind="adaptive")
-        if not path.is_file():
+        if getattr(env, "scenario_name", "nominal") == "nominal" or not path.is_file():
             f = env.region.to_casadi()
             return [(f, env.region.logit_tau)] * len(lgs)
         adaptive = GridAdaptiveRegion.load(path)
-        lo, hi = adaptive.lg_range
         cache: dict[float, tuple[Any, float]] = {}
         out = []
         for lg in lgs:
-            key = float(min(max(np.ceil(lg * 1e4 - 1e-9) / 1e4, lo), hi))
+            # the same rounding (up, to the 0.1 mH quantum) as the filters' conditioning
+            key = condition_lg(float(lg), adaptive)
             if key not in cache:
                 r = adaptive.at(key)
                 cache[key] = (r.to_casadi(), r.logit_tau)

@@ -17,6 +17,7 @@ from cisopt.envs.belief import (
     InformedBelief,
     NominalBelief,
     RangeBelief,
+    condition_lg,
 )
 from cisopt.envs.ess_frequency import (
     VD_OBS_OFFSET,
@@ -48,6 +49,7 @@ __all__ = [
     "InformedBelief",
     "NominalBelief",
     "RangeBelief",
+    "condition_lg",
     "ConverterPort",
     "ConverterView",
     "ESSFrequencyEnv",

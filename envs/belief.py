@@ -65,6 +65,25 @@ def condition_lg(lg: float, adaptive: GridAdaptiveRegion) -> float:
     return float(min(max(q, lo), hi))
 
 
+class _Conditioned:
+    """The adaptive region conditioned on ``condition_lg(lg)``, one object per quantum (cached).
+
+    Cached so that the projector's :meth:`~cisopt.projection.Projector.use_region`
+    sees the same region object again and keeps what it built for it.
+    """
+
+    def __init__(self, adaptive: GridAdaptiveRegion) -> None:
+        self.adaptive = adaptive
+        self._cache: dict[float, StabilityRegion] = {}
+
+    def __call__(self, lg: float) -> StabilityRegion:
+        key = condition_lg(lg, self.adaptive)
+        r = self._cache.get(key)
+        if r is None:
+            r = self._cache[key] = self.adaptive.at(key)
+        return r
+
+
 class GridBelief:
     """The filter's knowledge of the grid (module doc). Subclasses set :attr:`name`.
 
@@ -212,7 +231,7 @@ class EstimatedBelief(GridBelief):
         rlo, rhi = adaptive.rg_range
         self.estimator = estimator or GridEstimator(
             nominal, GridSet(lo, hi, rlo, rhi))
-        self._cache: dict[float, StabilityRegion] = {}
+        self._regions = _Conditioned(adaptive)
         self.secure = bool(secure)
         self._box = _lattice_networks(nominal, (lo, hi), (rlo, rhi)) if self.secure else []
         self.reset()
@@ -237,11 +256,7 @@ class EstimatedBelief(GridBelief):
 
     def region(self) -> StabilityRegion:
         """See :meth:`GridBelief.region`."""
-        lg = condition_lg(self._est.lg_high, self.adaptive)
-        r = self._cache.get(lg)
-        if r is None:
-            r = self._cache[lg] = self.adaptive.at(lg)
-        return r
+        return self._regions(self._est.lg_high)
 
     def info(self) -> dict[str, float]:
         """See :meth:`GridBelief.info`."""
@@ -272,7 +287,7 @@ class InformedBelief(GridBelief):
         self.nominal = nominal
         self.adaptive = adaptive
         self._truth = truth
-        self._cache: dict[float, StabilityRegion] = {}
+        self._regions = _Conditioned(adaptive)
         self._grid = (nominal.Lg, nominal.Rg)
         self.secure = bool(secure)
         lo, hi = adaptive.lg_range
@@ -289,11 +304,7 @@ class InformedBelief(GridBelief):
 
     def region(self) -> StabilityRegion:
         """See :meth:`GridBelief.region`."""
-        lg = condition_lg(self._grid[0], self.adaptive)
-        r = self._cache.get(lg)
-        if r is None:
-            r = self._cache[lg] = self.adaptive.at(lg)
-        return r
+        return self._regions(self._grid[0])
 
     def contingencies(self) -> list[Thevenin]:
         """The box's lattice when ``secure``: knowing the grid now is not knowing its trips."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,7 +18,7 @@ import torch
 from cisopt.region.nets import StandardizedMLP
 from cisopt.region.region import StabilityRegion
 
-__all__ = ["DNN2Config", "train_dnn2", "region_from_net"]
+__all__ = ["DNN2Config", "train_dnn2", "region_from_net", "net_arrays"]
 
 
 @dataclass(frozen=True)
@@ -78,16 +79,20 @@ def train_dnn2(
     return net, {"final_bce": total / len(x), "train_seconds": time.perf_counter() - t0}
 
 
-def region_from_net(net: StandardizedMLP, **kwargs) -> StabilityRegion:
-    """Wrap a trained DNN2 as a :class:`StabilityRegion` (float64 weights)."""
+def net_arrays(net: StandardizedMLP) -> dict[str, Any]:
+    """A trained DNN2's ``weights``, ``in_mean``, ``in_std``, ``activation`` (float64 copies).
+
+    The keyword arguments of :class:`StabilityRegion` and of
+    :class:`~cisopt.region.GridAdaptiveRegion` for the network's part.
+    """
     weights = [
         (lin.weight.detach().double().numpy().copy(), lin.bias.detach().double().numpy().copy())
         for lin in net.linear_layers()
     ]
-    return StabilityRegion(
-        weights=weights,
-        in_mean=net.in_mean.double().numpy().copy(),
-        in_std=net.in_std.double().numpy().copy(),
-        activation=net.activation,
-        **kwargs,
-    )
+    return {"weights": weights, "in_mean": net.in_mean.double().numpy().copy(),
+            "in_std": net.in_std.double().numpy().copy(), "activation": net.activation}
+
+
+def region_from_net(net: StandardizedMLP, **kwargs) -> StabilityRegion:
+    """Wrap a trained DNN2 as a :class:`StabilityRegion` (float64 weights)."""
+    return StabilityRegion(**net_arrays(net), **kwargs)

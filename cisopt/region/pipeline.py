@@ -59,7 +59,7 @@ from cisopt.model import (
     run_scan,
 )
 from cisopt.region.dnn1 import DNN1Config, dnn1_gnc_labels, train_dnn1
-from cisopt.region.dnn2 import DNN2Config, region_from_net, train_dnn2
+from cisopt.region.dnn2 import DNN2Config, net_arrays, region_from_net, train_dnn2
 from cisopt.region.metrics import classification_report
 from cisopt.region.region import DEFAULT_DOMAIN, StabilityRegion, logit_of
 from cisopt.validate import boolean, finite_in_range, integer_in_range, string
@@ -702,11 +702,8 @@ def train_adaptive_region(
     t0 = time.perf_counter()
     net, stats = train_dnn2(x_tr, y_tr, cfg.dnn2, seed=cfg.seed, progress=bar("DNN2"))
     timings["dnn2_s"] = time.perf_counter() - t0
-    weights = [(lin.weight.detach().double().numpy().copy(),
-                lin.bias.detach().double().numpy().copy()) for lin in net.linear_layers()]
-    base = dict(weights=weights, in_mean=net.in_mean.double().numpy().copy(),
-                in_std=net.in_std.double().numpy().copy(), activation=net.activation,
-                params=params, domain=_domain(cfg), lg_range=(float(lo), float(hi)),
+    base = dict(**net_arrays(net), params=params, domain=_domain(cfg),
+                lg_range=(float(lo), float(hi)),
                 rg_range=(float(cfg.rg_range[0]), float(cfg.rg_range[1])))
     adaptive = GridAdaptiveRegion(tau=0.5, **base)
 

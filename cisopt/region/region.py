@@ -462,31 +462,18 @@ class StabilityRegion:
         def invalid(reason: str) -> RegionFileError:
             return RegionFileError(f"{name} is invalid: {reason}")
 
-        n = header["n_layers"]
-        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
-            raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
-        wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
         dnn1_names = {k for k in arrays if k.startswith("dnn1_")}
-        lacking = sorted(wanted - set(arrays))
-        unexpected = sorted(set(arrays) - wanted - dnn1_names)
-        if lacking or unexpected:
-            raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} "
-                          f"(for n_layers = {n})")
-        for k, a in arrays.items():
-            if a.dtype != np.float64:
-                raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
+        weights = _file_layers(invalid, header, arrays, dnn1_names)
         if not isinstance(header["params"], dict):
             raise invalid("params is not a table of system parameters")
         try:
             stored = VSCParams.from_dict(header["params"])
         except Exception as exc:  # any refusal of the parameters
             raise invalid(f"params: {exc}") from None
-        dom = header["domain"]
-        if not (isinstance(dom, dict) and sorted(dom) == sorted(_AXES)):
-            raise invalid(f"domain must be a table with keys {list(_AXES)}; got {dom!r}")
+        domain = _file_domain(invalid, header)
         try:
             region = cls(
-                weights=[(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)],
+                weights=weights,
                 in_mean=arrays["in_mean"],
                 in_std=arrays["in_std"],
                 activation=header["activation"],
@@ -494,7 +481,7 @@ class StabilityRegion:
                 params=stored,
                 metadata=header["metadata"],
                 dnn1={k[5:]: v for k, v in arrays.items() if k in dnn1_names} or None,
-                domain=tuple(dom[axis] for axis in _AXES),
+                domain=domain,
             )
         except CisoptError as exc:
             raise invalid(str(exc)) from None
@@ -544,6 +531,38 @@ def _read_region_file(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]
         error=RegionFileError,
         old_schema_hint=(" (an older cisopt's format, whose hash does not cover tau and "
                          "the header; retrain it with `cisopt train-region`)"))
+
+
+def _file_layers(invalid: Any, header: dict[str, Any], arrays: dict[str, np.ndarray],
+                 extra: set[str]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The layers of a region file, its arrays checked.
+
+    Shared by :meth:`StabilityRegion.load` and :class:`GridAdaptiveRegion`:
+    ``n_layers`` in range, exactly the arrays ``in_mean``, ``in_std``,
+    ``W0..``, ``b0..`` (plus ``extra``), all float64. ``invalid(reason)``
+    builds the error to raise.
+    """
+    n = header["n_layers"]
+    if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
+        raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
+    wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
+    lacking = sorted(wanted - set(arrays))
+    unexpected = sorted(set(arrays) - wanted - extra)
+    if lacking or unexpected:
+        raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} "
+                      f"(for n_layers = {n})")
+    for k, a in arrays.items():
+        if a.dtype != np.float64:
+            raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
+    return [(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)]
+
+
+def _file_domain(invalid: Any, header: dict[str, Any]) -> tuple[Any, ...]:
+    """The (vd, id, iq) domain of a region file's header (a table with the three axes)."""
+    dom = header["domain"]
+    if not (isinstance(dom, dict) and sorted(dom) == sorted(_AXES)):
+        raise invalid(f"domain must be a table with keys {list(_AXES)}; got {dom!r}")
+    return tuple(dom[axis] for axis in _AXES)
 
 
 def _check_fields(name: str, header: dict[str, Any], wanted: tuple[str, ...]) -> None:
@@ -736,29 +755,18 @@ class GridAdaptiveRegion:
         def invalid(reason: str) -> RegionFileError:
             return RegionFileError(f"{name} is invalid: {reason}")
 
-        n = header["n_layers"]
-        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
-            raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
-        wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
-        if set(arrays) != wanted:
-            raise invalid(f"arrays missing {sorted(wanted - set(arrays))}, unexpected "
-                          f"{sorted(set(arrays) - wanted)[:5]} (for n_layers = {n})")
-        for k, a in arrays.items():
-            if a.dtype != np.float64:
-                raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
-        dom, grid = header["domain"], header["grid"]
-        if not (isinstance(dom, dict) and sorted(dom) == sorted(_AXES)):
-            raise invalid(f"domain must be a table with keys {list(_AXES)}; got {dom!r}")
+        weights = _file_layers(invalid, header, arrays, set())
+        domain, grid = _file_domain(invalid, header), header["grid"]
         if not (isinstance(grid, dict) and grid.get("input") == "Lg"
                 and sorted(grid) == ["input", "lg_range", "rg_range"]):
             raise invalid(f"grid must be a table {{input: 'Lg', lg_range, rg_range}}; got {grid!r}")
         try:
             region = cls(
-                weights=[(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)],
+                weights=weights,
                 in_mean=arrays["in_mean"], in_std=arrays["in_std"],
                 activation=header["activation"], tau=header["tau"],
                 params=VSCParams.from_dict(header["params"]), metadata=header["metadata"],
-                domain=tuple(dom[axis] for axis in _AXES),
+                domain=domain,
                 lg_range=tuple(grid["lg_range"]), rg_range=tuple(grid["rg_range"]))
         except Exception as exc:  # any refusal of the content
             raise invalid(" ".join(str(exc).split())) from None
