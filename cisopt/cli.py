@@ -600,6 +600,13 @@ def _cmd_region(args: argparse.Namespace) -> int:
         _image_file("--grid-plot", args.grid_plot)
     if args.scan:
         input_file("--scan", args.scan)
+    if args.cert_plot:
+        _image_file("--cert-plot", args.cert_plot)
+        if not args.certificate:
+            raise InvalidParameterError("--cert-plot must come with --certificate; got "
+                                        "--cert-plot without --certificate")
+    if args.certificate and args.certificate != "shipped":
+        input_file("--certificate", args.certificate)
     if not args.plot and (args.scan or args.projections is not None):
         opt = "--scan" if args.scan else "--projections"
         raise InvalidParameterError(f"{opt} must come with --plot (it draws on the slices); "
@@ -646,6 +653,25 @@ def _cmd_region(args: argparse.Namespace) -> int:
                 regions[kind] = load_region(path)
         path = plot_grid_dependence(args.grid_plot, region.params, regions=regions)
         print(f"wrote {path}", file=sys.stderr)
+    if args.certificate:
+        from cisopt.region import Certificate, load_default_certificate
+        from cisopt.region.certified import region_vs_certificate
+
+        cert = (load_default_certificate(region.params) if args.certificate == "shipped"
+                else Certificate.load(args.certificate))
+        c = region_vs_certificate(region, cert)
+        print(f"certificate {cert.sha256[:12]} (margin {cert.sigma:g} 1/s), {c['n']} uniform "
+              f"points (seed {c['seed']}): learned S_tau {100 * c['learned']:.2f} %, "
+              f"certified {100 * c['certified']:.2f} %, truly stable {100 * c['true']:.2f} % of "
+              f"the box; {100 * c['learned_certified']:.2f} % of S_tau is certified, "
+              f"{100 * c['certified_not_learned']:.2f} % of the certified volume lies outside "
+              f"S_tau; {100 * c['learned_unstable']:.3f} % of S_tau is truly unstable, "
+              f"{int(c['certified_unstable'])} certified points are")
+        if args.cert_plot:
+            from cisopt.region.plot import plot_certificate_slices
+
+            path = plot_certificate_slices(cert, args.cert_plot, args.vd, region=region)
+            print(f"wrote {path}", file=sys.stderr)
     if args.roc:
         from cisopt.region import RegionTrainConfig, evaluation_set
         from cisopt.region.plot import plot_roc_pr
@@ -654,6 +680,61 @@ def _cmd_region(args: argparse.Namespace) -> int:
         ops, truth = evaluation_set(cfg, region.params)
         path = plot_roc_pr(truth.stable, region.probability(ops), args.roc)
         print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _cmd_certify(args: argparse.Namespace) -> int:
+    from cisopt.manifest import build_manifest, write_sidecar
+    from cisopt.model import eigen_stability
+    from cisopt.region import certify_region
+
+    output_file("--output", args.output, suffixes=(".npz",), sidecar=True)
+    params = _params(args)
+    dom = ((args.vd_range[0], args.vd_range[1]), (args.id_range[0], args.id_range[1]),
+           (args.iq_range[0], args.iq_range[1]))
+    for name, (lo, hi) in zip(("--vd-range", "--id-range", "--iq-range"), dom, strict=True):
+        if not hi > lo:
+            raise InvalidParameterError(f"{name} must be LO HI with HI > LO; got {lo} {hi}")
+    if dom[0][0] <= 0:
+        raise InvalidParameterError(f"--vd-range must lie above 0 V; got {dom[0][0]}")
+    min_width = (args.min_width_vd, args.min_width, args.min_width)
+    label = args.system + (f" {' '.join(args.param)}" if args.param else "")
+    print(f"certify: system {label}, margin {args.margin} 1/s over vd {dom[0]} V, "
+          f"id {dom[1]} A, iq {dom[2]} A; cells down to {min_width[0]} V x {min_width[1]} A",
+          file=sys.stderr)
+    t0 = time.perf_counter()
+    cert = certify_region(params, sigma=args.margin, domain=dom, min_width=min_width,
+                          verify=not args.no_verify, backend=args.backend,
+                          n_jobs=args.jobs if args.jobs is not None else -1,
+                          progress=_Progress("volume decided (1e-4)"))
+    seconds = time.perf_counter() - t0
+    sh = cert.shares()
+    rng = np.random.default_rng(args.seed)
+    n = args.truth_samples
+    lo = np.array([d[0] for d in dom])
+    hi = np.array([d[1] for d in dom])
+    truth = None
+    if n:
+        pts = lo + (hi - lo) * rng.random((n, 3))
+        truth = float((eigen_stability(pts, params).margin > args.margin).mean())
+    cert.metadata["true_stable_share"] = truth
+    cert.metadata["truth_samples"] = n
+    sha = cert.save(args.output)
+    write_sidecar(args.output, build_manifest(kind="certificate", seed=args.seed, config={
+        "system": args.system, "params": params.to_dict(), "sigma": args.margin,
+        "domain": dom, "min_width": min_width, "verified": not args.no_verify,
+        "backend": args.backend, "sha256": sha, "shares": sh, "true_stable_share": truth}))
+    size = Path(args.output).stat().st_size
+    print(f"wrote {args.output}: {cert.n_cells} cells ({cert.boxes_lo.shape[0]} merged stable "
+          f"boxes), {size / 1e6:.1f} MB, in {seconds:.0f} s", file=sys.stderr)
+    print(f"certified stable {100 * sh['stable']:.2f} %, certified unstable "
+          f"{100 * sh['unstable']:.2f} %, unknown {100 * sh['unknown']:.2f} % of the box")
+    if truth is not None:
+        print(f"true stable share (eigenvalues at {n} random points, seed {args.seed}) "
+              f"{100 * truth:.2f} %: certified / true stable = "
+              f"{100 * sh['stable'] / truth:.1f} %")
+    if args.no_verify:
+        print("--no-verify: float64 verdicts only, not a proof", file=sys.stderr)
     return 0
 
 
@@ -993,6 +1074,43 @@ def _parser_scan(sub) -> None:
     p.set_defaults(func=_cmd_scan)
 
 
+def _parser_certify(sub) -> None:
+    p = sub.add_parser(
+        "certify",
+        help="prove boxes of operating points stable (the certified region)",
+        description="Branch and bound over the operating box: each cell is proved stable "
+        "(every pole at Re < -MARGIN for every point of the cell), proved unstable, or left "
+        "unknown, by a Lyapunov/inertia certificate at the cell's vertices checked in ball "
+        "arithmetic (cisopt.model.certify). Writes a hashed certificate file (.npz) and prints "
+        "the certified, unstable and unknown shares of the box beside the true stable share.",
+    )
+    p.add_argument("--output", required=True, help="certificate file (.npz)")
+    p.add_argument("--margin", type=_real_in(0.0, 1e4), default=0.0, metavar="SIGMA",
+                   help="required decay rate (1/s, in [0, 1e4]; default 0: plain stability)")
+    p.add_argument("--vd-range", type=_REAL, nargs=2, default=(100.0, 200.0),
+                   metavar=("LO", "HI"), help="vd range (V, default 100 200)")
+    p.add_argument("--id-range", type=_REAL, nargs=2, default=(-20.0, 20.0),
+                   metavar=("LO", "HI"), help="id range (A, default -20 20)")
+    p.add_argument("--iq-range", type=_REAL, nargs=2, default=(-20.0, 20.0),
+                   metavar=("LO", "HI"), help="iq range (A, default -20 20)")
+    p.add_argument("--min-width", type=_real_in(1e-4, 10.0), default=0.0625, metavar="A",
+                   help="smallest cell width in id and iq (A, default 0.0625)")
+    p.add_argument("--min-width-vd", type=_real_in(1e-3, 100.0), default=1.0, metavar="V",
+                   help="smallest cell width in vd (V, default 1)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the ball-arithmetic check (float64 verdicts: exploration, not "
+                   "a proof)")
+    p.add_argument("--truth-samples", type=_int_in(0, 10_000_000), default=200_000,
+                   metavar="N",
+                   help="random points whose eigenvalues estimate the true stable share "
+                   "(default 200000; 0: skip)")
+    p.add_argument("--seed", type=_int_in(0, 2**32 - 1), default=0,
+                   help="seed of those points (default 0)")
+    _add_param_option(p)
+    _add_backend_options(p, default="joblib", jobs_default=None)
+    p.set_defaults(func=_cmd_certify)
+
+
 def _parser_train_region(sub) -> None:
     p = sub.add_parser(
         "train-region",
@@ -1053,6 +1171,13 @@ def _parser_region(sub) -> None:
     p.add_argument("--projections", nargs="*", metavar="METHOD", choices=list(PROJECTORS),
                    help="with --plot: also draw tentative unstable points and each METHOD's "
                    f"projected point (default methods: {' '.join(SLICE_METHODS)})")
+    p.add_argument("--certificate", nargs="?", const="shipped", metavar="FILE",
+                   help="compare the learned set with a certificate (cisopt certify; without "
+                   "FILE the one shipped for the system): how much of S_tau is certified, how "
+                   "much certified volume S_tau leaves out")
+    p.add_argument("--cert-plot", metavar="PNG",
+                   help="with --certificate: PNG file of (id, iq) slices at --vd of the certified, "
+                   "unstable and unknown cells with the learned and true boundaries")
     _add_param_option(p)
     p.set_defaults(func=_cmd_region)
 
@@ -1181,8 +1306,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for add in (_parser_compare, _parser_simulate, _parser_label, _parser_scan,
-                _parser_train_region, _parser_region, _parser_project, _parser_train_agent,
-                _parser_bench):
+                _parser_certify, _parser_train_region, _parser_region, _parser_project,
+                _parser_train_agent, _parser_bench):
         add(sub)
     return parser
 

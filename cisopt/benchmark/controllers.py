@@ -16,6 +16,11 @@ name                   controller                               filter
                        the episode's hidden truth)
 =====================  =======================================  ============
 
+Behind the certified region (``cisopt certify``; not in the default list):
+``safe-td3-certified`` (the bisection-trained agent behind the ``certified``
+projector), ``safe-td3-bisection+gate`` (the same agent behind bisection and
+the certified gate, ``bisection+gate``) and ``droop+certified``.
+
 Under an uncertain grid (``cisopt compare --scenario NAME``), the filters
 differ in what they know of the grid (``knowledge``,
 :data:`cisopt.envs.FILTER_KNOWLEDGE`): ``nominal`` (the shipped region and
@@ -140,6 +145,13 @@ for _name, _spec in (
                                    "Safe-TD3 + OSQP linearized QP")),
     ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
                                        "the bisection agent behind the eigenvalue oracle")),
+    ("safe-td3-certified", ControllerSpec(_agent, "certified", "safe-td3-bisection",
+                                          "the bisection agent behind the certified region")),
+    ("safe-td3-bisection+gate", ControllerSpec(
+        _agent, "bisection+gate", "safe-td3-bisection",
+        "the bisection agent behind bisection + the certified gate")),
+    ("droop+certified", ControllerSpec(_droop, "certified",
+                                       description="the droop behind the certified region")),
     ("mpc", ControllerSpec(_mpc, description="clairvoyant MPC (lower bound; given the "
                                             "episode's hidden truth)")),
     *((f"droop+{k}", ControllerSpec(_droop, "bisection", knowledge=k,

@@ -24,6 +24,14 @@ from cisopt.projection.base import (
     Status,
 )
 from cisopt.projection.bisection import BisectionProjector
+from cisopt.projection.certified import (
+    CertifiedGate,
+    CertifiedProjector,
+    GatedBisection,
+    GatedNlp,
+    GatedQp,
+    nearest_in_rectangles,
+)
 from cisopt.projection.grid_bench import bench_grid, format_grid_table, grid_rows_as_dicts
 from cisopt.projection.nlp import NLPProjector
 from cisopt.projection.oracle import OracleProjector
@@ -33,7 +41,7 @@ from cisopt.projection.registry import PROJECTORS, make_projector, register_proj
 from cisopt.projection.simple import LimitsProjector, NoFilter
 
 for _cls in (BisectionProjector, NLPProjector, QPProjector, LimitsProjector, OracleProjector,
-             NoFilter):
+             NoFilter, CertifiedProjector, GatedBisection, GatedNlp, GatedQp):
     PROJECTORS.register(_cls.name, _cls)
 del _cls
 PROJECTORS.seal_builtins()
@@ -55,6 +63,12 @@ __all__ = [
     "EXACT_TOL",
     "LOGIT_MARGIN",
     "BisectionProjector",
+    "CertifiedGate",
+    "CertifiedProjector",
+    "GatedBisection",
+    "GatedNlp",
+    "GatedQp",
+    "nearest_in_rectangles",
     "Bounds",
     "Guarantee",
     "HookResult",

@@ -92,11 +92,12 @@ class Guarantee(enum.Enum):
     LIMITS = "limits"  #: A_op (the paper's "ESS without stability consideration")
     STABILITY = "stability"  #: A_op and S_tau (DNN2 >= tau)
     TRUTH = "truth"  #: A_op and eigenvalue stability (the white-box oracle)
+    CERTIFIED = "certified"  #: A_op and a certified-stable cell (``cisopt certify``)
 
     @property
     def enforces_stability(self) -> bool:
-        """Whether outputs are checked for stability (``STABILITY`` or ``TRUTH``)."""
-        return self in (Guarantee.STABILITY, Guarantee.TRUTH)
+        """Whether outputs are checked for stability (``STABILITY``, ``TRUTH``, ``CERTIFIED``)."""
+        return self in (Guarantee.STABILITY, Guarantee.TRUTH, Guarantee.CERTIFIED)
 
 
 @dataclass(frozen=True)
@@ -162,7 +163,9 @@ class HookResult:
 
     ``ok`` is False where the method failed (solver not converged, NaN, no
     candidate found); ``reason`` says why. The base class then runs the
-    fallback chain for those points.
+    fallback chain for those points. ``fallback`` (optional, bool) marks
+    points the hook itself answered with its designated safe action (the
+    certified gate's nearest certified point): their status is ``FALLBACK``.
     """
 
     i: np.ndarray
@@ -170,6 +173,7 @@ class HookResult:
     evals: np.ndarray
     iterations: np.ndarray
     reason: list[str] = field(default_factory=list)
+    fallback: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -463,9 +467,12 @@ class Projector(ABC):
             evals[todo] += hook.evals
             iters[todo] = hook.iterations
             why = list(hook.reason) if hook.reason else [""] * todo.size
+            own_fallback = (np.zeros(todo.size, dtype=bool) if hook.fallback is None
+                            else np.asarray(hook.fallback, dtype=bool))
         except Exception as exc:  # a solver raised: every point of the call falls back
             out, ok = i_u[todo].copy(), np.zeros(todo.size, dtype=bool)
             why = [f"{self.name}: {type(exc).__name__}: {exc}"] * todo.size
+            own_fallback = np.zeros(todo.size, dtype=bool)
         ok &= np.all(np.isfinite(out), axis=1)
         # 3. the hard guarantee: check every moved output, then the fallback chain
         good = ok.copy()
@@ -482,6 +489,8 @@ class Projector(ABC):
         for j, k in enumerate(todo):
             i[k], status[k], reasons[k] = out[j], Status.PROJECTED, why[j]
             if good[j]:
+                if own_fallback[j]:
+                    status[k] = Status.FALLBACK
                 continue
             if not reasons[k]:
                 reasons[k] = "output failed the final admissibility check"

@@ -131,7 +131,7 @@ def bench_projection(
         in_safe = in_limits & (p.margin(v, op[:, 1:3]) >= 0.0)
         truth = eigen_stability(op, p.region.params).stable
         need = d_ref[:k] > 1e-9
-        if p.guarantee in (Guarantee.STABILITY, Guarantee.TRUTH):
+        if p.guarantee in (Guarantee.STABILITY, Guarantee.TRUTH, Guarantee.CERTIFIED):
             ratio = dist[need] / d_ref[:k][need]
         else:
             ratio = np.array([np.nan])

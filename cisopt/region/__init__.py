@@ -9,6 +9,14 @@ torch on first use (PEP 562 module ``__getattr__``).
 from __future__ import annotations
 
 from cisopt.lazy import lazy_attributes
+from cisopt.region.certified import (
+    CERTIFICATE_SCHEMA,
+    Certificate,
+    CertificateFileError,
+    certify_region,
+    default_certificate_path,
+    load_default_certificate,
+)
 from cisopt.region.metrics import (
     average_precision,
     classification_report,
@@ -45,6 +53,12 @@ _LAZY = {
 
 __all__ = [
     "ADAPTIVE_SCHEMA",
+    "CERTIFICATE_SCHEMA",
+    "Certificate",
+    "CertificateFileError",
+    "certify_region",
+    "default_certificate_path",
+    "load_default_certificate",
     "GridAdaptiveRegion",
     "REGION_KINDS",
     "REGION_SCHEMA",

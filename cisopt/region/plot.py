@@ -12,12 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from cisopt.model import VSCParams, eigen_stability
+from cisopt.model import VSCParams, eigen_stability, system_of
 from cisopt.model.plot import pyplot
 from cisopt.region.metrics import average_precision, pr_curve, roc_auc, roc_curve
 from cisopt.region.region import StabilityRegion
 
-__all__ = ["plot_slices", "plot_roc_pr", "plot_grid_dependence", "PAPER_SLICES"]
+__all__ = ["plot_slices", "plot_roc_pr", "plot_grid_dependence", "plot_certificate_slices",
+           "PAPER_SLICES"]
 
 #: The paper's four voltage levels of Figs. 5-6 (V).
 PAPER_SLICES = (111.6, 151.5, 159.4, 171.5)
@@ -90,6 +91,75 @@ def plot_slices(
                loc="lower center", ncol=4, frameon=False)
     fig.suptitle("Stability region slices: green stable, red unstable (ground truth)")
     fig.tight_layout(rect=(0, 0.04 + 0.03 * ((2 + len(labels) + 3) // 4), 1, 0.96))
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_certificate_slices(
+    cert: Any,
+    path: str | Path,
+    vds: Sequence[float] = PAPER_SLICES,
+    *,
+    region: StabilityRegion | None = None,
+    resolution: int = 201,
+) -> Path:
+    """(id, iq) slices of a certificate: certified stable, certified unstable, unknown cells.
+
+    Over them the true boundary (eigenvalues, black) and, given ``region``, the
+    learned boundary (DNN2 = tau, blue dashed).
+    """
+    from matplotlib.collections import PolyCollection
+
+    plt = pyplot()
+    (i0, i1), (q0, q1) = cert.domain[1], cert.domain[2]
+    gi, gq = np.linspace(i0, i1, resolution), np.linspace(q0, q1, resolution)
+    ID, IQ = np.meshgrid(gi, gq, indexing="xy")
+    n = len(vds)
+    cols = min(n, 2)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.8 * rows), squeeze=False)
+    colors = {1: "#8fd19e", -1: "#f2a19a", 0: "#bdbdbd"}
+    for ax, vd in zip(axes.ravel(), vds, strict=False):
+        lo, hi, v = cert.cells_at(vd)
+        for verdict, color in colors.items():
+            sel = v == verdict
+            quads = np.stack([np.column_stack([lo[sel, 0], lo[sel, 1]]),
+                              np.column_stack([hi[sel, 0], lo[sel, 1]]),
+                              np.column_stack([hi[sel, 0], hi[sel, 1]]),
+                              np.column_stack([lo[sel, 0], hi[sel, 1]])], axis=1)
+            ax.add_collection(PolyCollection(quads, facecolors=color, edgecolors="none"))
+        ops = np.column_stack([np.full(ID.size, vd), ID.ravel(), IQ.ravel()])
+        truth = eigen_stability(ops, cert.params).margin.reshape(ID.shape) - cert.sigma
+        ax.contour(ID, IQ, truth, levels=[0.0], colors="k", linewidths=1.4)
+        if region is not None:
+            p = region.probability(ops).reshape(ID.shape)
+            ax.contour(ID, IQ, p, levels=[region.tau], colors="tab:blue", linewidths=1.4,
+                       linestyles="--")
+        ax.set_xlim(i0, i1)
+        ax.set_ylim(q0, q1)
+        ax.set_title(f"vd = {vd:g} V")
+        ax.set_xlabel("id (A)")
+        ax.set_ylabel("iq (A)")
+        ax.set_aspect("equal")
+    for ax in axes.ravel()[n:]:
+        ax.remove()
+    handles = [
+        plt.Rectangle((0, 0), 1, 1, color=colors[1], label="certified stable"),
+        plt.Rectangle((0, 0), 1, 1, color=colors[-1], label="certified unstable"),
+        plt.Rectangle((0, 0), 1, 1, color=colors[0], label="unknown"),
+        plt.Line2D([], [], color="k", lw=1.4, label="true boundary (eigenvalues)"),
+    ]
+    if region is not None:
+        handles.append(plt.Line2D([], [], color="tab:blue", lw=1.4, ls="--",
+                                  label=f"learned boundary (DNN2 = {region.tau:.3g})"))
+    fig.legend(handles, [h.get_label() for h in handles], loc="lower center", ncol=3,
+               frameon=False)
+    sigma = f", margin {cert.sigma:g} 1/s" if cert.sigma else ""
+    fig.suptitle(f"Certified region ({system_of(cert.params)}{sigma}): "
+                 "proof by cell, not by sample")
+    fig.tight_layout(rect=(0, 0.09, 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=120)
     plt.close(fig)
