@@ -654,8 +654,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
         path = plot_grid_dependence(args.grid_plot, region.params, regions=regions)
         print(f"wrote {path}", file=sys.stderr)
     if args.certificate:
-        from cisopt.region import Certificate, load_default_certificate
-        from cisopt.region.certified import region_vs_certificate
+        from cisopt.region import Certificate, load_default_certificate, region_vs_certificate
 
         cert = (load_default_certificate(region.params) if args.certificate == "shipped"
                 else Certificate.load(args.certificate))

@@ -81,6 +81,10 @@ MODEL_OPTION_SETS: list[dict[str, Any]] = [
     {"feedforward": "off", "decoupling": False},
     {"pll_input": "normalized", "Rf": 0.1, "Rg": 0.3},
     {"pll_input": "volts"},
+    {"delay_frame": "stationary"},
+    {"delay_frame": "stationary", "pade_order": 0, "Rg": 0.2},
+    {"delay_frame": "stationary", "pade_order": 3, "feedforward": "filtered",
+     "ff_cutoff_hz": 300.0},
 ]
 
 #: Distance (A) below which a point counts as not moved.

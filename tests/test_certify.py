@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 
 from cisopt.errors import InvalidParameterError
-from cisopt.model import GridFollowingVSC, eigen_stability, system_params
-from cisopt.model.certify import CellCertifier, Verdict
+from cisopt.model import CellCertifier, GridFollowingVSC, Verdict, eigen_stability, system_params
 from cisopt.projection import Status, make_projector, nearest_in_rectangles
 from cisopt.region import (
     Certificate,
     CertificateFileError,
     certify_region,
     load_default_certificate,
+    merge_boxes,
+    sample_cells,
 )
-from cisopt.region.certified import merge_boxes, sample_cells
 
 PRESETS = ["paper", "dc-link", "pq", "pq-lcl", "lcl"]
 #: A corner of the operating box that holds stable, unstable and boundary cells.
@@ -189,6 +189,15 @@ def test_certified_filters_execute_only_truly_stable_points(name):
         assert all("certified gate" in res.reason[k] for k in np.flatnonzero(fell))
 
 
+@pytest.mark.parametrize("name", ["certified", "bisection+gate"])
+def test_a_certificate_that_returns_nan_admits_nothing(name, monkeypatch):
+    proj = make_projector(name)
+    nan = np.full((3, 2), np.nan)
+    monkeypatch.setattr(proj.certificate._index, "at", lambda vd: (nan, nan))
+    res = proj.project_currents([(171.5, 18.0, -8.7), (150.0, 2.0, 1.0)])
+    assert np.all(res.status == Status.INFEASIBLE) and np.all(res.action == 0.0)
+
+
 def test_the_shipped_certificate_covers_most_of_the_stable_volume():
     cert = load_default_certificate()
     meta = cert.metadata
@@ -210,3 +219,24 @@ def test_shipped_certificates_hold_at_1e5_random_points(which):
     cert = Certificate.load(path)
     pts = sample_cells(cert, Verdict.STABLE, 100_000, np.random.default_rng(12))
     assert (eigen_stability(pts, cert.params).margin > cert.sigma).all()
+
+
+# ---------------------------------------------------------------- the third truth
+def test_stationary_frame_simulation_with_exact_delay_matches_the_eigenvalues():
+    """An independent model (alpha-beta, exact delay) grows as the linear model's poles say."""
+    from cisopt.model.timedomain import simulate_stationary
+
+    ops = np.array([(171.5, 18.0, -8.7), (171.5, 13.1, -6.3)])
+    lam = -eigen_stability(ops).margin  # +0.899 and -0.205 1/s
+    res = simulate_stationary(ops, seconds=1.6)
+    assert res.growth_rate[0] > 0 > res.growth_rate[1]
+    assert np.abs(res.growth_rate - lam).max() < 0.06
+
+
+def test_stationary_frame_simulation_refuses_bad_input():
+    from cisopt.model.timedomain import simulate_stationary
+
+    with pytest.raises(InvalidParameterError, match="delay_frame"):
+        simulate_stationary([(150.0, 1.0, 0.0)], delay_frame="rotating")
+    with pytest.raises(InvalidParameterError, match="seconds"):
+        simulate_stationary([(150.0, 1.0, 0.0)], seconds=0.0)

@@ -120,8 +120,10 @@ def test_nlp_reports_the_real_ipopt_failure(success, x, expected, monkeypatch):
     assert all(r.startswith(expected) for r in res.reason)
 
 
-# the oracle asks the eigenvalues, not the region: its own fault is the next test's
-@pytest.mark.parametrize("name", [n for n in STABILITY if n != "oracle"])
+# the oracle asks the eigenvalues and the certified filters their certificate, not the
+# region: their own faults are the next test's (and tests/test_certify.py's)
+@pytest.mark.parametrize("name", [n for n in STABILITY
+                                  if PROJECTORS[n].guarantee is Guarantee.STABILITY])
 def test_a_region_that_returns_nan_admits_nothing(name, monkeypatch):
     p = make_projector(name)
     monkeypatch.setattr(p.region, "margin", lambda ops, tau=None, validate=True:
@@ -178,8 +180,10 @@ def test_moved_points_keep_their_margin_through_float32(name, system):
     assert np.all(np.hypot(*i.T) <= lim.i_max - CURRENT_MARGIN + CHECK_TOL)
     assert np.all(np.abs(res.action[moved]) <= np.array([lim.p_max, lim.q_max])
                   - (CURRENT_MARGIN - CHECK_TOL) * v[moved, None])
-    if p.guarantee.enforces_stability:
+    if p.guarantee is Guarantee.STABILITY:
         assert np.all(region.margin(res.op[moved]) >= LOGIT_MARGIN - 1e-12)
+    if p.guarantee is Guarantee.CERTIFIED:
+        assert p.certificate.contains(res.op[moved]).all()
     # and still admissible after the environment's float32 round trip of the action
     for k in np.flatnonzero(moved):
         P, Q = env.as_executed(*res.action[k])

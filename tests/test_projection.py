@@ -16,7 +16,11 @@ from cisopt.testing import check_projector
 # stated distance factors against the dense reference (qp can stop at a local
 # minimum of the non-convex corner at low vd)
 FACTORS = {"bisection": (1.3, 1.02), "nlp": (1.01, 1.001), "qp": (2.0, 1.01),
-           "limits": (1.001, 1.0001), "oracle": (1.02, 1.005), "none": (1.0, 1.0)}
+           "limits": (1.001, 1.0001), "oracle": (1.02, 1.005), "none": (1.0, 1.0),
+           # exact nearest point of the certified union; the gates keep the inner
+           # projector's answer when it is certified, which need not be the nearest
+           "certified": (1.01, 1.001), "bisection+gate": (1.6, 1.05), "nlp+gate": (1.6, 1.02),
+           "qp+gate": (2.0, 1.05)}
 
 
 @pytest.fixture(scope="module")

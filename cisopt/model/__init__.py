@@ -18,6 +18,7 @@ from :mod:`cisopt.model.plot` for figures), never from the submodules:
 * datasets and shapes: :func:`run_scan` and the scan files, :func:`slice_shape`.
 """
 
+from cisopt.model.certify import CellCertifier, CellResult, Verdict
 from cisopt.model.circuit import (
     Thevenin,
     as_impedance,
@@ -74,7 +75,7 @@ from cisopt.model.scan import (
     scan_config,
 )
 from cisopt.model.shape import SliceShape, mask_shape, slice_shape
-from cisopt.model.simulate import SimulationResult, simulate
+from cisopt.model.simulate import SimulationResult, envelope_rate, simulate
 from cisopt.model.stability import EigenResult, eigen_stability
 from cisopt.model.systems import (
     DEFAULT_SYSTEM,
@@ -84,6 +85,7 @@ from cisopt.model.systems import (
     system_of,
     system_params,
 )
+from cisopt.model.timedomain import DELAY_FRAMES, StationaryResult, simulate_stationary
 from cisopt.model.uncertainty import (
     DEFAULT_GRID_SET,
     GridSet,
@@ -117,4 +119,6 @@ __all__ = [
     "make_outer_loop", "mask_shape", "operating_point", "pade_realization", "pcc_equation",
     "run_scan", "save_scan", "scan_config", "simulate", "slice_shape", "solve_pcc_voltage",
     "system_names", "system_of", "system_params",
+    "CellCertifier", "CellResult", "Verdict", "DELAY_FRAMES", "StationaryResult",
+    "simulate_stationary", "envelope_rate",
 ]

@@ -17,12 +17,14 @@ from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.types import FloatArray
 from cisopt.validate import boolean, finite_in_range, integer_in_range, parse_float, parse_int
 
-__all__ = ["VSCParams", "FeedForward", "PLLInput"]
+__all__ = ["VSCParams", "FeedForward", "PLLInput", "DelayFrame"]
 
 FeedForward = Literal["ideal", "filtered", "off"]
 PLLInput = Literal["volts", "per_unit", "normalized"]
 
 _FEEDFORWARD = ("ideal", "filtered", "off")
+DelayFrame = Literal["controller", "stationary"]
+_DELAY_FRAME = ("controller", "stationary")
 _PLL_INPUT = ("volts", "per_unit", "normalized")
 
 #: The physical range of every real-valued field: ``(lower, lower excluded, upper, unit)``.
@@ -89,6 +91,11 @@ class VSCParams:
             zero-order-hold PWM, Td = delay_samples / f_s.
         pade_order: Order of the Pade approximation of exp(-s Td), 0 to 4;
             0 removes the delay.
+        delay_frame: Where the delay acts: ``"controller"`` (default: on the
+            dq command, which the modulator turns with the present PLL angle,
+            i.e. it compensates the ``w0 Td`` rotation) or ``"stationary"``
+            (on the alpha-beta command as it is: in the global dq frame
+            ``e = R(-w0 Td) Delay{R(theta) e*}``).
         feedforward: PCC-voltage feed-forward in the current controller:
             ``"ideal"`` (the measured PCC voltage in the PLL frame, no filter),
             ``"filtered"`` (through a first-order low-pass of
@@ -146,6 +153,7 @@ class VSCParams:
     Rg: float = 0.0
     delay_samples: float = 1.5
     pade_order: int = 2
+    delay_frame: DelayFrame = "controller"
     feedforward: FeedForward = "ideal"
     ff_cutoff_hz: float = 1000.0
     decoupling: bool = True
@@ -171,6 +179,11 @@ class VSCParams:
             raise InvalidParameterError(
                 f"feedforward must be one of {_FEEDFORWARD}; got {self.feedforward!r}"
                 + did_you_mean(str(self.feedforward), _FEEDFORWARD)
+            )
+        if self.delay_frame not in _DELAY_FRAME:
+            raise InvalidParameterError(
+                f"delay_frame must be one of {_DELAY_FRAME}; got {self.delay_frame!r}"
+                + did_you_mean(str(self.delay_frame), _DELAY_FRAME)
             )
         if self.pll_input not in _PLL_INPUT:
             raise InvalidParameterError(

@@ -32,7 +32,7 @@ from cisopt.errors import InvalidParameterError
 from cisopt.model.params import VSCParams
 from cisopt.model.vsc import GridFollowingVSC, as_operating_points
 
-__all__ = ["SimulationResult", "simulate"]
+__all__ = ["SimulationResult", "simulate", "envelope_rate"]
 
 
 @dataclass(frozen=True)
@@ -121,13 +121,13 @@ def simulate(op: object, seconds: float = 3.0, params: VSCParams | None = None, 
             mod = max(mod, float(np.hypot(*model.converter_voltage(X[m], V[m], ss.ref))) / vmax)
     cur = X[:, 0:2]
     dev = np.hypot(cur[:, 0] - ss.i[0], cur[:, 1] - ss.i[1])
-    growth = _envelope_rate(sol.t, dev)
+    growth = envelope_rate(sol.t, dev)
     return SimulationResult(op=(vd, id_, iq), t=sol.t, v_dq=V, i_dq=cur,
                             v_abc=_abc(V, sol.t, p.w0), i_abc=_abc(cur, sol.t, p.w0),
                             growth_rate=growth, modulation_peak=mod)
 
 
-def _envelope_rate(t: np.ndarray, dev: np.ndarray) -> float:
+def envelope_rate(t: np.ndarray, dev: np.ndarray) -> float:
     """Slope of log(envelope) over the second half (envelope: peaks per 50 ms window)."""
     half = t >= 0.5 * t[-1]
     tt, dd = t[half], dev[half]

@@ -224,6 +224,10 @@ class GridFollowingVSC:
         p = self.params
         self._Ad, self._Bd, self._Cd, self._Dd = pade_realization(p.Td, p.pade_order)
         self.n_pade = self._Ad.shape[0]
+        #: Rotation after the delay: R(-w0 Td) with the delay in the stationary frame
+        #: (the alpha-beta command delayed as it is), I in the controller frame.
+        self._stationary = p.delay_frame == "stationary"
+        self._Rw = rot(-p.w0 * p.Td) if self._stationary else np.eye(2)
         self.outer = make_outer_loop(p)
         self.network = make_network(p)
 
@@ -285,9 +289,16 @@ class GridFollowingVSC:
         """Gain ``c`` from PCC voltage to converter voltage at infinite frequency.
 
         ``e = e_x(x) + c v``: the Pade feed-through times the ideal
-        feed-forward (0 when the feed-forward is filtered or off).
+        feed-forward (0 when the feed-forward is filtered or off). With the
+        delay in the stationary frame the gain is the matrix ``c R(-w0 Td)``
+        (:attr:`ff_feedthrough_matrix`).
         """
         return self._Dd if self.params.feedforward == "ideal" else 0.0
+
+    @property
+    def ff_feedthrough_matrix(self) -> FloatArray:
+        """``C`` in ``e = e_x(x) + C v`` (2 x 2): ``c I``, or ``c R(-w0 Td)`` (stationary)."""
+        return self.ff_feedthrough * self._Rw
 
     # --------------------------------------------------------- steady state
     def steady_state(self, op: tuple[float, float, float] | FloatArray) -> SteadyState:
@@ -308,14 +319,16 @@ class GridFollowingVSC:
         e0 = v0 + p.Rf * i0 + p.w0 * p.Lf * (J2 @ i0)
         vff0 = v0 if p.feedforward != "off" else np.zeros(2)
         dec = 1.0 if p.decoupling else 0.0
-        z0 = (e0 - vff0 - dec * p.w0 * p.Lf * (J2 @ i0)) / p.ki_i
+        # the command that the delay (and, stationary, its rotation) turns into e0
+        estar0 = self._Rw.T @ e0
+        z0 = (estar0 - vff0 - dec * p.w0 * p.Lf * (J2 @ i0)) / p.ki_i
         x = np.zeros(self.nx_core)
         x[0:2] = i0
         x[4:6] = z0
         if self.n_pade:
             xd_unit = -np.linalg.solve(self._Ad, self._Bd[:, 0])
-            x[self._sl_del_d] = xd_unit * e0[0]
-            x[self._sl_del_q] = xd_unit * e0[1]
+            x[self._sl_del_d] = xd_unit * estar0[0]
+            x[self._sl_del_q] = xd_unit * estar0[1]
         if p.feedforward == "filtered":
             x[self._i_vf : self._i_vf + 2] = v0
         x_outer, ref = self.outer.steady_state(v0, i0, e0)
@@ -356,19 +369,21 @@ class GridFollowingVSC:
         dx[2] = p.kp_pll * eps + x[3]
         dx[3] = p.ki_pll * eps
         dx[4:6] = err
+        # stationary frame: the delay carries the global-frame command R(theta) e*
+        e_in = R @ e_star if self._stationary else e_star
         if self.n_pade:
             xd, xq = x[self._sl_del_d], x[self._sl_del_q]
-            dx[self._sl_del_d] = self._Ad @ xd + self._Bd[:, 0] * e_star[0]
-            dx[self._sl_del_q] = self._Ad @ xq + self._Bd[:, 0] * e_star[1]
-            e_c = np.array([self._Cd[0] @ xd, self._Cd[0] @ xq]) + self._Dd * e_star
+            dx[self._sl_del_d] = self._Ad @ xd + self._Bd[:, 0] * e_in[0]
+            dx[self._sl_del_q] = self._Ad @ xq + self._Bd[:, 0] * e_in[1]
+            e_c = np.array([self._Cd[0] @ xd, self._Cd[0] @ xq]) + self._Dd * e_in
         else:
-            e_c = e_star
+            e_c = e_in
         if p.feedforward == "filtered":
             wf = 2.0 * math.pi * p.ff_cutoff_hz
             dx[self._i_vf : self._i_vf + 2] = wf * (v_c - x[self._i_vf : self._i_vf + 2])
-        e = R @ e_c
+        e = self._Rw @ e_c if self._stationary else R @ e_c
         # Split off the part of e proportional to v (ideal feed-forward through D).
-        e_x = e - self._Dd * v if ideal else e
+        e_x = e - self._Dd * (self._Rw @ v) if ideal else e
         return e_x, dx, eps, v_c
 
     def converter_voltage(self, x: FloatArray, v: FloatArray, ref: FloatArray) -> FloatArray:
@@ -378,7 +393,8 @@ class GridFollowingVSC:
         ignored), ``ref`` the set-points (:attr:`SteadyState.ref`).
         """
         iref = self._iref(x, ref)
-        return self._terminal_voltage(x[: self.nx_core], v, iref)[0] + self.ff_feedthrough * v
+        return (self._terminal_voltage(x[: self.nx_core], v, iref)[0]
+                + self.ff_feedthrough_matrix @ v)
 
     def _iref(self, x: FloatArray, ref: FloatArray) -> FloatArray:
         """Current reference from the outer-loop states of the converter state ``x``."""
@@ -389,7 +405,7 @@ class GridFollowingVSC:
         p = self.params
         iref = self._iref(x, ref)
         e_x, dx, _, _ = self._terminal_voltage(x[: self.nx_core], v, iref)
-        e = e_x + self.ff_feedthrough * v
+        e = e_x + self.ff_feedthrough_matrix @ v
         i = x[0:2]
         dx[0:2] = (e - v - p.Rf * i - p.w0 * p.Lf * (J2 @ i)) / p.Lf
         xo = x[self.nx_core : self.nx]
@@ -417,8 +433,8 @@ class GridFollowingVSC:
         di_inj = zero if di_inj is None else di_inj
         if not isinstance(self.network, InductiveGrid):
             return self.network.pcc_voltage(x[self.nx :], i, i_inj)
-        c = self.ff_feedthrough
-        # e_x does not depend on v (v enters e only through c v); any v will do.
+        c = self.ff_feedthrough_matrix
+        # e_x does not depend on v (v enters e only through C v); any v will do.
         e_x, _, _, _ = self._terminal_voltage(x[: self.nx_core], _UNIT_D, self._iref(x, ref))
         num = (
             p.Lg * (e_x - p.Rf * i)
@@ -426,7 +442,7 @@ class GridFollowingVSC:
             + p.w0 * p.Lf * p.Lg * (J2 @ i_inj)
             + p.Lf * p.Lg * di_inj
         )
-        return num / (p.Lf + p.Lg * (1.0 - c))
+        return np.linalg.solve(p.Lf * _I2 + p.Lg * (_I2 - c), num)
 
     def closed_loop_dynamics(
         self,
@@ -530,27 +546,37 @@ class GridFollowingVSC:
         rows[:, TH, W] += 1.0
         rows[:, W] = p.ki_pll * d_eps
         rows[:, Z] = d_err
+        if self._stationary:
+            # the delay carries R(theta) e*: d(R e*) = d e* + J e*0 d theta
+            estar0 = e0 @ self._Rw  # rows: R(-w0 Td)^T e0 = R(w0 Td) e0
+            d_in = d_estar.copy()
+            d_in[:, :, TH] += np.stack([-estar0[:, 1], estar0[:, 0]], axis=1)
+        else:
+            d_in = d_estar
         if self.n_pade:
             m = self.n_pade
             for axis, sl in ((0, self._sl_del_d), (1, self._sl_del_q)):
                 r = np.zeros((n, m, ncol))
                 r[:, :, sl] = self._Ad
-                r += self._Bd[None, :, 0:1] * d_estar[:, axis : axis + 1, :]
+                r += self._Bd[None, :, 0:1] * d_in[:, axis : axis + 1, :]
                 rows[:, sl] = r
             d_ec = zeros(2)
             d_ec[:, 0, self._sl_del_d] = self._Cd[0]
             d_ec[:, 1, self._sl_del_q] = self._Cd[0]
-            d_ec += self._Dd * d_estar
+            d_ec += self._Dd * d_in
         else:
-            d_ec = d_estar
+            d_ec = d_in
         if p.feedforward == "filtered":
             wf = 2.0 * math.pi * p.ff_cutoff_hz
             sl = slice(self._i_vf, self._i_vf + 2)
             r = wf * d_vc.copy()
             r[:, :, sl] -= wf * _I2
             rows[:, sl] = r
-        d_e = d_ec.copy()
-        d_e[:, :, TH] += Je0
+        if self._stationary:
+            d_e = np.einsum("ab,nbk->nak", self._Rw, d_ec)
+        else:
+            d_e = d_ec.copy()
+            d_e[:, :, TH] += Je0
         d_i = d_e.copy()
         d_i[:, :, V] -= _I2
         d_i[:, :, 0:2] -= p.Rf * _I2 + p.w0 * p.Lf * J2

@@ -16,6 +16,9 @@ from cisopt.region.certified import (
     certify_region,
     default_certificate_path,
     load_default_certificate,
+    merge_boxes,
+    region_vs_certificate,
+    sample_cells,
 )
 from cisopt.region.metrics import (
     average_precision,
@@ -59,6 +62,9 @@ __all__ = [
     "certify_region",
     "default_certificate_path",
     "load_default_certificate",
+    "merge_boxes",
+    "region_vs_certificate",
+    "sample_cells",
     "GridAdaptiveRegion",
     "REGION_KINDS",
     "REGION_SCHEMA",

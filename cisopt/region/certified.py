@@ -34,8 +34,7 @@ import numpy as np
 
 from cisopt.errors import InputFileError, InvalidParameterError
 from cisopt.manifest import content_sha256, read_hashed_npz, write_hashed_npz
-from cisopt.model import VSCParams, system_of
-from cisopt.model.certify import CellCertifier, Verdict
+from cisopt.model import CellCertifier, Verdict, VSCParams, system_of
 from cisopt.parallel import map_cells
 from cisopt.region.region import DEFAULT_DOMAIN
 
@@ -446,6 +445,7 @@ def certify_region(
         "method": "Lyapunov/inertia certificate at the cell vertices (multilinear enclosure "
                   "+ curvature remainder), ball-arithmetic check (cisopt.model.certify)",
         "verified": bool(verify),
+        "balanced": bool((certifier or _certifier(items, float(sigma), bool(verify))).balance),
         "min_width": [float(x) for x in minw],
         "grid": [int(x) for x in grid_a],
         "levels": levels,
