@@ -790,6 +790,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     _check_model(args)
     params = _params(args)
     region = _load_region(args, params)
+    if args.methods is None:
+        from cisopt.projection import PROJECTORS, Guarantee
+        from cisopt.region import CertificateFileError, load_default_certificate
+
+        try:
+            load_default_certificate(region.params)
+            shipped = True
+        except CertificateFileError:
+            shipped = False
+        args.methods = [m for m in PROJECTORS
+                        if shipped or PROJECTORS[m].guarantee is not Guarantee.CERTIFIED]
+        if not shipped:
+            print("no certificate is shipped for these parameters: the certified projectors "
+                  "are left out (cisopt certify makes one)", file=sys.stderr)
     t0 = time.perf_counter()
     rows = bench_projection(n=args.n, seed=args.seed, methods=tuple(args.methods),
                             oracle_n=args.oracle_n, region=region,
@@ -1264,9 +1278,10 @@ def _parser_bench(sub) -> None:
                    help="tentative actions (default 10000)")
     b.add_argument("--seed", type=_SEED, default=0,
                    help="seed of the tentative actions and measured voltages (default 0)")
-    b.add_argument("--methods", nargs="+", default=list(PROJECTORS), choices=list(PROJECTORS),
+    b.add_argument("--methods", nargs="+", default=None, choices=list(PROJECTORS),
                    metavar="METHOD",
-                   help=f"projectors to run, of: {', '.join(PROJECTORS)} (default: all)")
+                   help=f"projectors to run, of: {', '.join(PROJECTORS)} (default: all, less "
+                   "the certified ones where no certificate is shipped for the system)")
     b.add_argument("--oracle-n", type=_int_in(1, MAX_BENCH_N), default=200,
                    help="actions for the slow oracle (default 200)")
     b.add_argument("--multistart", action="store_true",

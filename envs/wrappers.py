@@ -40,7 +40,8 @@ impedance scan measures; complex with ``Rg`` or the LCL filter) and
 if the projected action would leave the voltage range, collapse, exceed the
 current limit at the new vd, fail the projector's own stability check at
 the new operating point (:meth:`~cisopt.projection.Projector.stability_margin`:
-DNN2 for the learned filters, the eigenvalues for the oracle; with
+DNN2 for the learned filters, the eigenvalues for the oracle, the certified
+cells for the certified filters (depth in A); with
 ``limits`` the guard enforces the operating limits alone), or sit so close
 to the nose of the PV curve that a grid-voltage sag of ``vg_margin`` (8 %)
 before the next step would collapse it, or leave the voltage range if the
@@ -155,7 +156,7 @@ class SafetyFilter(gym.Wrapper):
         logit_margin: Margin beyond the projector's stability check that the
             guard demands at the predicted post-action point (in the units of
             :meth:`~cisopt.projection.Projector.stability_margin`: logit for
-            DNN2 filters, 1/s for the oracle).
+            DNN2 filters, 1/s for the oracle, A for the certified filters).
         nominal: Nominal system parameters the guard's grid estimate comes
             from (default: those the projector's region was trained for).
         grid: The filter's :class:`~cisopt.envs.belief.GridBelief` (default:

@@ -175,15 +175,20 @@ def test_nearest_in_rectangles_against_a_dense_search():
         assert d <= best + 1e-9  # nearer than every feasible grid point, and feasible
 
 
+@pytest.mark.parametrize("system", ["paper", "dc-link"])
 @pytest.mark.parametrize("name", ["certified", "bisection+gate"])
-def test_certified_filters_execute_only_truly_stable_points(name):
-    proj = make_projector(name)
+def test_certified_filters_execute_only_truly_stable_points(name, system):
+    from cisopt.region import load_default_region
+
+    region = load_default_region(system_params(system))
+    proj = make_projector(name, region=region)
+    assert proj.certificate.params == region.params
     rng = np.random.default_rng(10)
     ops = rng.uniform([105, -20, -20], [195, 20, 20], size=(120, 3))
     res = proj.project_currents(ops)
     assert (res.status != Status.INFEASIBLE).all()
     assert proj.certificate.contains(res.op).all()
-    assert eigen_stability(res.op).stable.all()
+    assert eigen_stability(res.op, region.params).stable.all()
     if name == "bisection+gate":
         fell = res.status == Status.FALLBACK
         assert all("certified gate" in res.reason[k] for k in np.flatnonzero(fell))
@@ -198,12 +203,13 @@ def test_a_certificate_that_returns_nan_admits_nothing(name, monkeypatch):
     assert np.all(res.status == Status.INFEASIBLE) and np.all(res.action == 0.0)
 
 
-def test_the_shipped_certificate_covers_most_of_the_stable_volume():
-    cert = load_default_certificate()
-    meta = cert.metadata
-    assert meta["verified"] is True and cert.sigma == 0.0
-    truth = meta["true_stable_share"]
-    assert cert.shares()["stable"] / truth >= 0.95
+@pytest.mark.parametrize(("system", "share"), [("paper", 0.95), ("dc-link", 0.90)])
+def test_the_shipped_certificates_cover_most_of_the_stable_volume(system, share):
+    cert = load_default_certificate(system_params(system))
+    assert cert.metadata["verified"] is True and cert.sigma == 0.0
+    pts = np.random.default_rng(13).uniform([100, -20, -20], [200, 20, 20], size=(20_000, 3))
+    truth = eigen_stability(pts, cert.params).stable.mean()  # independent of the file
+    assert cert.shares()["stable"] / truth >= share
 
 
 @pytest.mark.slow
