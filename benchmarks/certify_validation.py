@@ -11,9 +11,11 @@ a ray from the origin of the (id, iq) plane, at random vd) are simulated by
 the independent stationary-frame model with an exact transport delay
 (:mod:`cisopt.model.timedomain`), with the delay in each frame, and compared
 with the linear model's rightmost eigenvalue *in the same frame*: how many
-points the two classify alike and how far the simulated growth rate lies from
-``max Re(lambda)``; the last row per preset compares the stationary-frame
-simulation with the default (controller-frame) model.
+points the two classify alike (the simulation calls a point unstable when its
+deviation grows, diverges or leaves the small signal, 1 A) and how far the
+simulated growth rate lies from ``max Re(lambda)`` where the response stayed
+small; the last row per preset compares the stationary-frame simulation with
+the default (controller-frame) model.
 
     python benchmarks/certify_validation.py [--points 4] [--delta 1.0] [--seconds 4]
         [--uniform 20000] [--seed 0] [--output docs/results/certify_validation.json]
@@ -99,24 +101,28 @@ def main(argv: list[str] | None = None) -> int:  # noqa: D103
     print(f"\nSimulation (exact delay) vs eigenvalues, {2 * args.points} points per preset "
           f"{args.delta} A inside/outside the boundary, {args.seconds} s:\n")
     print("| system | simulation | model | same verdict | "
-          "growth - max Re(lambda), median / max (1/s) | max Re(lambda) range (1/s) |")
+          "growth - max Re(lambda) of the small-signal runs, median / max (1/s) | "
+          "max Re(lambda) range (1/s) |")
     print("|---|---|---|---|---|---|")
     for name in args.systems:
         params = system_params(name)
         ops = boundary_points(params, args.points, args.delta, rng)
         lam = {fr: -eigen_stability(ops, params.replace(delay_frame=fr)).margin
                for fr in DELAY_FRAMES}
-        sims = {fr: simulate_stationary(ops, params, delay_frame=fr,
-                                        seconds=args.seconds).growth_rate
+        sims = {fr: simulate_stationary(ops, params, delay_frame=fr, seconds=args.seconds)
                 for fr in DELAY_FRAMES}
         for sim_fr, mod_fr in (("controller", "controller"), ("stationary", "stationary"),
                                ("stationary", "controller")):
-            g, lm = sims[sim_fr], lam[mod_fr]
-            same = (g < 0) == (lm < 0)
-            err = np.abs(g - lm)
+            res, lm = sims[sim_fr], lam[mod_fr]
+            g = res.growth_rate
+            same = res.unstable == (lm > 0)
+            # the growth rate measures the linear model only while the response is small
+            fin = res.linear
+            err = np.abs(g - lm)[fin] if fin.any() else np.array([np.nan])
             rows.append({"system": name, "simulation": sim_fr, "model": mod_fr, "ops": ops,
                          "max_re": lm, "growth": g, "same": same})
-            print(f"| {name} | {sim_fr} | {mod_fr} | {int(same.sum())}/{len(ops)} | "
+            div = f" ({int((~fin).sum())} left the small signal)" if (~fin).any() else ""
+            print(f"| {name} | {sim_fr} | {mod_fr} | {int(same.sum())}/{len(ops)}{div} | "
                   f"{np.median(err):.3f} / {err.max():.3f} | "
                   f"{lm.min():+.3f} ... {lm.max():+.3f} |", flush=True)
     out = Path(args.output)

@@ -199,6 +199,9 @@ def test_a_certificate_that_returns_nan_admits_nothing(name, monkeypatch):
     proj = make_projector(name)
     nan = np.full((3, 2), np.nan)
     monkeypatch.setattr(proj.certificate._index, "at", lambda vd: (nan, nan))
+    # every membership test compares with NaN boxes: False
+    monkeypatch.setattr(proj.certificate._index, "contains",
+                        lambda o: np.zeros(np.asarray(o).shape[0], dtype=bool))
     res = proj.project_currents([(171.5, 18.0, -8.7), (150.0, 2.0, 1.0)])
     assert np.all(res.status == Status.INFEASIBLE) and np.all(res.action == 0.0)
 

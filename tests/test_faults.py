@@ -136,7 +136,9 @@ def test_a_region_that_returns_nan_admits_nothing(name, monkeypatch):
 @pytest.mark.parametrize("name", STABILITY)
 def test_a_region_that_raises_gives_zero_power_and_the_reason(name, monkeypatch):
     p = _make(name)
-    target = "stable" if name == "oracle" else "stability_margin"
+    # the oracle's and the certified filters' own check is `stable` (eigenvalues, the cells)
+    target = ("stable" if name == "oracle" or PROJECTORS[name].guarantee is Guarantee.CERTIFIED
+              else "stability_margin")
 
     def boom(*args, **kwargs):
         raise FloatingPointError("region broken")

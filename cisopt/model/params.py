@@ -25,6 +25,8 @@ PLLInput = Literal["volts", "per_unit", "normalized"]
 _FEEDFORWARD = ("ideal", "filtered", "off")
 DelayFrame = Literal["controller", "stationary"]
 _DELAY_FRAME = ("controller", "stationary")
+#: Fields added after files were first written, with their defaults (see ``to_dict``).
+_LATER_FIELDS: dict[str, Any] = {"delay_frame": "controller"}
 _PLL_INPUT = ("volts", "per_unit", "normalized")
 
 #: The physical range of every real-valued field: ``(lower, lower excluded, upper, unit)``.
@@ -286,8 +288,18 @@ class VSCParams:
         return self.replace(**changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dictionary of all parameters (JSON-serialisable)."""
-        return dataclasses.asdict(self)
+        """Plain dictionary of the parameters (JSON-serialisable).
+
+        A field added after files were first written (:data:`_LATER_FIELDS`:
+        ``delay_frame``) appears only when it differs from its default, so
+        that every region, policy and certificate written before keeps its
+        content and hash; :meth:`from_dict` reads a missing one as the default.
+        """
+        d = dataclasses.asdict(self)
+        for name, default in _LATER_FIELDS.items():
+            if d[name] == default:
+                del d[name]
+        return d
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> VSCParams:

@@ -58,7 +58,8 @@ class StationaryResult:
         t: Sample times (s), ``(N,)``.
         deviation: ``|i e^{-j w0 t} - i0|`` (A), ``(m, N)``: the converter
             current's distance from its equilibrium phasor.
-        growth_rate: Fitted exponential rate of the deviation (1/s), ``(m,)``.
+        growth_rate: Fitted exponential rate of the deviation (1/s), ``(m,)``;
+            ``inf`` where the response diverged (overflow) within the run.
         delay_frame: Where the delay acted.
     """
 
@@ -67,6 +68,22 @@ class StationaryResult:
     deviation: np.ndarray
     growth_rate: np.ndarray
     delay_frame: str
+
+    @property
+    def linear(self) -> np.ndarray:
+        """Where the response stayed small-signal (deviation below 1 A throughout).
+
+        Beyond it an unstable point can settle on a large oscillation (a limit
+        cycle of the averaged model) whose fitted growth rate is near 0: the
+        growth rate measures the linear model only where this holds.
+        """
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(self.deviation).all(axis=1) & (self.deviation.max(axis=1) < 1.0)
+
+    @property
+    def unstable(self) -> np.ndarray:
+        """The simulation's verdict: the deviation grew, diverged, or left the small signal."""
+        return (self.growth_rate > 0) | ~self.linear
 
 
 def simulate_stationary(
@@ -116,6 +133,18 @@ def simulate_stationary(
         hist[:, k] = sim.q_equilibrium((k - off) * h)
     hist[:, off] = sim.q(x, 0.0, hist[:, off - N])
     out_t, out_dev = [], []
+    with np.errstate(over="ignore", invalid="ignore"):
+        _run(sim, x, hist, off, N, h, n_steps, sample_every, out_t, out_dev)
+    tt = np.array(out_t)
+    dev = np.array(out_dev).T
+    rates = np.array([envelope_rate(tt, d) if np.isfinite(d).all() else np.inf for d in dev])
+    return StationaryResult(ops=ops, t=tt, deviation=dev, growth_rate=rates,
+                            delay_frame=delay_frame)
+
+
+def _run(sim: _Stationary, x: np.ndarray, hist: np.ndarray, off: int, N: int, h: float,
+         n_steps: int, sample_every: int, out_t: list, out_dev: list) -> None:
+    """The Runge-Kutta loop (a diverging point runs on to inf/nan; its rate is inf)."""
     for n in range(n_steps):
         t = n * h
         j = n + off - N  # index of t - Td
@@ -132,11 +161,6 @@ def simulate_stationary(
         if n % sample_every == 0:
             out_t.append(t + h)
             out_dev.append(sim.deviation(x, t + h))
-    tt = np.array(out_t)
-    dev = np.array(out_dev).T
-    rates = np.array([envelope_rate(tt, d) for d in dev])
-    return StationaryResult(ops=ops, t=tt, deviation=dev, growth_rate=rates,
-                            delay_frame=delay_frame)
 
 
 class _Stationary:

@@ -224,10 +224,9 @@ class GridFollowingVSC:
         p = self.params
         self._Ad, self._Bd, self._Cd, self._Dd = pade_realization(p.Td, p.pade_order)
         self.n_pade = self._Ad.shape[0]
-        #: Rotation after the delay: R(-w0 Td) with the delay in the stationary frame
-        #: (the alpha-beta command delayed as it is), I in the controller frame.
-        self._stationary = p.delay_frame == "stationary"
-        self._Rw = rot(-p.w0 * p.Td) if self._stationary else np.eye(2)
+        #: Delay in the stationary frame: the Pade acts on the alpha-beta command, i.e. on
+        #: the global-frame command with s -> s + j w0 (its states turn at -w0: H(s + j w0)).
+        self._stationary = p.delay_frame == "stationary" and self.n_pade > 0
         self.outer = make_outer_loop(p)
         self.network = make_network(p)
 
@@ -297,8 +296,13 @@ class GridFollowingVSC:
 
     @property
     def ff_feedthrough_matrix(self) -> FloatArray:
-        """``C`` in ``e = e_x(x) + C v`` (2 x 2): ``c I``, or ``c R(-w0 Td)`` (stationary)."""
-        return self.ff_feedthrough * self._Rw
+        """``C`` in ``e = e_x(x) + C v`` (2 x 2): ``c I`` in either delay frame.
+
+        The Pade's feed-through ``D`` passes the feed-forward unrotated: with
+        the delay in the stationary frame the rotation ``e^{-j w0 Td}`` is
+        the low-frequency value of ``H(s + j w0)``, carried by its states.
+        """
+        return self.ff_feedthrough * _I2
 
     # --------------------------------------------------------- steady state
     def steady_state(self, op: tuple[float, float, float] | FloatArray) -> SteadyState:
@@ -319,13 +323,19 @@ class GridFollowingVSC:
         e0 = v0 + p.Rf * i0 + p.w0 * p.Lf * (J2 @ i0)
         vff0 = v0 if p.feedforward != "off" else np.zeros(2)
         dec = 1.0 if p.decoupling else 0.0
-        # the command that the delay (and, stationary, its rotation) turns into e0
-        estar0 = self._Rw.T @ e0
+        # the command that the delay turns into e0 (stationary: e0 = H(j w0) e*0)
+        estar0 = self._delay_dc_inverse() @ e0
         z0 = (estar0 - vff0 - dec * p.w0 * p.Lf * (J2 @ i0)) / p.ki_i
         x = np.zeros(self.nx_core)
         x[0:2] = i0
         x[4:6] = z0
-        if self.n_pade:
+        if self._stationary:
+            # 0 = (A - j w0) z + B u0 with z = x_d + j x_q, u0 = e*0 as a complex number
+            z = -np.linalg.solve(self._Ad - 1j * p.w0 * np.eye(self.n_pade),
+                                 self._Bd[:, 0] * complex(estar0[0], estar0[1]))
+            x[self._sl_del_d] = z.real
+            x[self._sl_del_q] = z.imag
+        elif self.n_pade:
             xd_unit = -np.linalg.solve(self._Ad, self._Bd[:, 0])
             x[self._sl_del_d] = xd_unit * estar0[0]
             x[self._sl_del_q] = xd_unit * estar0[1]
@@ -337,6 +347,16 @@ class GridFollowingVSC:
             op=(vd, id_, iq), x=np.concatenate([x, x_outer]), v=v0, i=i0, e=e0, vg=vg,
             P=vd * id_, Q=vd * iq, ref=ref, x_net=x_net,
         )
+
+    def _delay_dc_inverse(self) -> FloatArray:
+        """``M`` with ``e*0 = M e0``: I, or the inverse of ``H(j w0)`` (stationary frame)."""
+        if not self._stationary:
+            return np.eye(2)
+        w0 = self.params.w0
+        h = complex(self._Cd[0] @ np.linalg.solve(1j * w0 * np.eye(self.n_pade) - self._Ad,
+                                                  self._Bd[:, 0])) + self._Dd
+        g = 1.0 / h
+        return np.array([[g.real, -g.imag], [g.imag, g.real]])
 
     # ------------------------------------------------------------ nonlinear
     def _terminal_voltage(
@@ -375,15 +395,18 @@ class GridFollowingVSC:
             xd, xq = x[self._sl_del_d], x[self._sl_del_q]
             dx[self._sl_del_d] = self._Ad @ xd + self._Bd[:, 0] * e_in[0]
             dx[self._sl_del_q] = self._Ad @ xq + self._Bd[:, 0] * e_in[1]
+            if self._stationary:  # (A - j w0) on z = x_d + j x_q
+                dx[self._sl_del_d] += p.w0 * xq
+                dx[self._sl_del_q] -= p.w0 * xd
             e_c = np.array([self._Cd[0] @ xd, self._Cd[0] @ xq]) + self._Dd * e_in
         else:
             e_c = e_in
         if p.feedforward == "filtered":
             wf = 2.0 * math.pi * p.ff_cutoff_hz
             dx[self._i_vf : self._i_vf + 2] = wf * (v_c - x[self._i_vf : self._i_vf + 2])
-        e = self._Rw @ e_c if self._stationary else R @ e_c
+        e = e_c if self._stationary else R @ e_c
         # Split off the part of e proportional to v (ideal feed-forward through D).
-        e_x = e - self._Dd * (self._Rw @ v) if ideal else e
+        e_x = e - self._Dd * v if ideal else e
         return e_x, dx, eps, v_c
 
     def converter_voltage(self, x: FloatArray, v: FloatArray, ref: FloatArray) -> FloatArray:
@@ -548,7 +571,7 @@ class GridFollowingVSC:
         rows[:, Z] = d_err
         if self._stationary:
             # the delay carries R(theta) e*: d(R e*) = d e* + J e*0 d theta
-            estar0 = e0 @ self._Rw  # rows: R(-w0 Td)^T e0 = R(w0 Td) e0
+            estar0 = e0 @ self._delay_dc_inverse().T
             d_in = d_estar.copy()
             d_in[:, :, TH] += np.stack([-estar0[:, 1], estar0[:, 0]], axis=1)
         else:
@@ -559,6 +582,9 @@ class GridFollowingVSC:
                 r = np.zeros((n, m, ncol))
                 r[:, :, sl] = self._Ad
                 r += self._Bd[None, :, 0:1] * d_in[:, axis : axis + 1, :]
+                if self._stationary:  # (A - j w0): x_d gains +w0 x_q, x_q gains -w0 x_d
+                    other = self._sl_del_q if axis == 0 else self._sl_del_d
+                    r[:, :, other] += (p.w0 if axis == 0 else -p.w0) * np.eye(m)
                 rows[:, sl] = r
             d_ec = zeros(2)
             d_ec[:, 0, self._sl_del_d] = self._Cd[0]
@@ -573,7 +599,7 @@ class GridFollowingVSC:
             r[:, :, sl] -= wf * _I2
             rows[:, sl] = r
         if self._stationary:
-            d_e = np.einsum("ab,nbk->nak", self._Rw, d_ec)
+            d_e = d_ec.copy()
         else:
             d_e = d_ec.copy()
             d_e[:, :, TH] += Je0

@@ -42,6 +42,8 @@ from cisopt.projection.base import (
 )
 from cisopt.region import Certificate, load_default_certificate
 
+_CORNERS = np.array([[1.0 if (k >> j) & 1 else -1.0 for j in range(3)] for k in range(8)])
+
 __all__ = ["CertifiedProjector", "CertifiedGate", "nearest_in_rectangles", "gated",
            "GatedBisection", "GatedNlp", "GatedQp"]
 
@@ -105,25 +107,42 @@ class _CertifiedMixin:
                 f"certificate must be a cisopt.region.Certificate; got {type(cert).__name__}")
         self.certificate = cert
 
+    #: Half-width (V and A) of the small box whose corners :meth:`stability_margin` checks.
+    stencil: float = 2e-4
+
     def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
-        """Depth (A) inside the deepest certified rectangle containing the point; <0 outside."""
+        """Signed margin (A) of the certified union, ``>= 0`` where it admits.
+
+        ``stencil`` (2e-4) when the point and the 8 corners of the box
+        ``stencil`` (V, A) around it lie in certified cells - no gap of the
+        union is that narrow, cells being at least the minimum width -; 0 when
+        only the point does (on a cell face, say); minus the distance (A) to
+        the nearest certified rectangle at this vd when it lies outside. The
+        safety filter's guard asks this of the predicted post-action point.
+        """
         vd = np.atleast_1d(np.asarray(vd, float))
         i = np.atleast_2d(np.asarray(i, float))
-        out = np.full(i.shape[0], -np.inf)
-        for k in range(i.shape[0]):
+        n = i.shape[0]
+        pts = np.column_stack([vd, i])
+        inside = self.certificate.contains(pts)
+        out = np.zeros(n)
+        s = self.stencil
+        if inside.any():
+            sel = np.flatnonzero(inside)
+            corners = (pts[sel, None, :] + s * _CORNERS[None]).reshape(-1, 3)
+            deep = self.certificate.contains(corners).reshape(sel.size, 8).all(axis=1)
+            out[sel[deep]] = s
+        for k in np.flatnonzero(~inside):
             lo, hi = self.certificate.rectangles(vd[k])
-            if lo.shape[0] == 0:
-                continue
-            depth = np.minimum(i[k] - lo, hi - i[k]).min(axis=1)
-            best = float(depth.max())
-            if best < 0:  # outside: minus the distance to the nearest rectangle
-                best = -float(np.hypot(*(np.clip(i[k], lo, hi) - i[k]).T).min())
-            out[k] = best
+            out[k] = (-float(np.hypot(*(np.clip(i[k], lo, hi) - i[k]).T).min())
+                      if lo.shape[0] else -np.inf)
         return out
 
     def stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """Whether the point lies in a closed certified-stable cell (the proof)."""
-        return self.stability_margin(vd, i) >= 0.0
+        vd = np.atleast_1d(np.asarray(vd, float))
+        i = np.atleast_2d(np.asarray(i, float))
+        return self.certificate.contains(np.column_stack([vd, i]))
 
     def target_stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """A moved point: certified (it lies ``CURRENT_MARGIN`` inside by construction)."""

@@ -8,7 +8,8 @@ arithmetic), *certified unstable*, or *unknown*. Unknown cells are cut in two
 along the axis that costs them most slack, down to a minimum width
 (``min_width``, default 1 V x 1/16 A x 1/16 A); a cell whose float64 slack
 predicts that even the minimum width will not decide it is left unknown at
-once. The result is a :class:`Certificate`: the cells, their verdicts, the
+once (cells across the boundary included: splitting them all to the minimum
+width cost more than twice the time on the paper system). The result is a :class:`Certificate`: the cells, their verdicts, the
 parameters and ``sigma`` they hold for, written as one hashed ``.npz``
 (schema :data:`CERTIFICATE_SCHEMA`).
 
@@ -222,6 +223,13 @@ class _SliceIndex:
         out = np.zeros(o.shape[0], dtype=bool)
         if self.lo.shape[0] == 0:
             return out
+        if o.shape[0] <= 16:  # one action (or its stencil): the cached rectangles at its vd
+            for k in range(o.shape[0]):
+                lo, hi = self.at(float(o[k, 0]))
+                p = o[k, 1:3]
+                out[k] = bool(np.any((lo[:, 0] <= p[0]) & (p[0] <= hi[:, 0])
+                                     & (lo[:, 1] <= p[1]) & (p[1] <= hi[:, 1])))
+            return out
         inr = (o[:, 0] >= self.v0) & (o[:, 0] <= self.v1)
         b = np.minimum(((o[:, 0] - self.v0) / self.w).astype(int), self.n_bins - 1)
         for bb in np.unique(b[inr]):
@@ -412,7 +420,9 @@ def certify_region(
         evaluated += lo.shape[0]
         w = hi - lo
         dec = verdict != Verdict.UNKNOWN
-        # what the float slack predicts: Q's spread is linear in the cell size
+        # what the float slack predicts: Q's spread is linear in the cell size (a cell across
+        # the boundary is given up too: splitting every such cell to the minimum width costs
+        # more cells than the volume it would win, measured)
         shrink = np.where(np.isfinite(slack), 0.5 / np.maximum(1.0 - slack, 1e-12), 0.0)
         reachable = np.any(w[:, 1:] * np.minimum(shrink, 1.0)[:, None] >= minw[1:] * 0.999,
                            axis=1) | (slack > 0)
