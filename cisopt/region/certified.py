@@ -9,8 +9,8 @@ along the axis that costs them most slack, down to a minimum width
 (``min_width``, default 1 V x 1/16 A x 1/16 A); a cell whose float64 slack
 predicts that even the minimum width will not decide it is left unknown at
 once (cells across the boundary included: splitting them all to the minimum
-width cost more than twice the time on the paper system). The result is a :class:`Certificate`: the cells, their verdicts, the
-parameters and ``sigma`` they hold for, written as one hashed ``.npz``
+width cost more than twice the time on the paper system). The result is a
+:class:`Certificate`: the cells, their verdicts, the parameters and ``sigma`` they hold for, written as one hashed ``.npz``
 (schema :data:`CERTIFICATE_SCHEMA`).
 
 The certified-stable cells are a union of boxes; at a measured ``vd`` they
