@@ -10,8 +10,8 @@ along the axis that costs them most slack, down to a minimum width
 predicts that even the minimum width will not decide it is left unknown at
 once (cells across the boundary included: splitting them all to the minimum
 width cost more than twice the time on the paper system). The result is a
-:class:`Certificate`: the cells, their verdicts, the parameters and ``sigma`` they hold for, written as one hashed ``.npz``
-(schema :data:`CERTIFICATE_SCHEMA`).
+:class:`Certificate`: the cells, their verdicts, the parameters and ``sigma``
+they hold for, written as one hashed ``.npz`` (schema :data:`CERTIFICATE_SCHEMA`).
 
 The certified-stable cells are a union of boxes; at a measured ``vd`` they
 are a union of rectangles in ``(id, iq)``, so membership and the nearest
