@@ -32,7 +32,8 @@ The soundness argument
    is not polynomial; it is refused. ``tests/test_certify.py`` checks the
    structure on every preset (third differences vanish).
 2. **Inertia (exact).** For the centre matrix ``A_c`` with eigenvalues
-   ``a_k + j b_k`` and real modal basis ``T`` (columns ``Re v``, ``Im v``),
+   ``a_k + j b_k`` and real modal basis ``T`` (columns ``Re v``, ``Im v``,
+   scaled per mode by ``balance``: any exact float basis will do),
    ``P = T^-T diag(p) T^-1`` with ``p_k = 1 / (2 (a_k + sigma))``. If
    ``Q(A) = (A + sigma I)^T P + P (A + sigma I)`` is positive definite, the
    Ostrowski-Schneider inertia theorem gives: ``A + sigma I`` has no
