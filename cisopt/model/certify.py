@@ -231,9 +231,13 @@ class CellCertifier:
             decided = s > self.slack_tol
             for j in np.flatnonzero(decided):
                 k = idx[j]
-                if self.verify and not self._ball_check(A_v[k], T[k], p[k], h[k], Qf[j],
-                                                        float(rf[j])):
-                    continue
+                if self.verify:
+                    try:
+                        proved = self._ball_check(A_v[k], T[k], p[k], h[k], Qf[j], float(rf[j]))
+                    except (ArithmeticError, ValueError):  # no proof: the cell stays unknown
+                        proved = False
+                    if not proved:
+                        continue
                 verified[k] = self.verify
                 verdict[k] = Verdict.UNSTABLE if unstable[j] else Verdict.STABLE
         return CellResult(verdict=verdict, slack=slack, split_axis=split, verified=verified)
@@ -274,7 +278,10 @@ class CellCertifier:
         n = self.n
         Tb = arb_mat(T.tolist())
         eye = arb_mat(np.eye(n).tolist())
-        Tinv = Tb.solve(eye)
+        try:
+            Tinv = Tb.solve(eye)
+        except (ZeroDivisionError, ValueError):  # T not provably nonsingular: no proof
+            return False
         P = _diag(p)
         scale = (np.abs(A_v).max(axis=(0, 2)) * self.eval_rel_error).tolist()
         E = arb_mat([[arb(0, s)] * n for s in scale])
