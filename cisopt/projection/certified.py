@@ -149,14 +149,16 @@ class _CertifiedMixin:
         return self.stable(vd, i)
 
     def _nearest(self, x: np.ndarray, bk: Bounds) -> tuple[np.ndarray | None, int]:
-        lo, hi = self.certificate.rectangles(bk.vd[0])
-        m = CURRENT_MARGIN
-        blo = np.array([bk.id_lo[0], -bk.iq_max[0]])  # already margin-shrunk A_op box
+        # the certified boxes CURRENT_MARGIN inside, then the (margin-shrunk) A_op box
+        lo, hi = self.certificate.rectangles(bk.vd[0], CURRENT_MARGIN)
+        blo = np.array([bk.id_lo[0], -bk.iq_max[0]])
         bhi = np.array([bk.id_hi[0], bk.iq_max[0]])
-        lo = np.maximum(lo + m, blo)
-        hi = np.minimum(hi - m, bhi)
-        keep = np.all(hi >= lo, axis=1)
-        p, _ = nearest_in_rectangles(x, lo[keep], hi[keep], bk.i_max)
+        lo = np.maximum(lo, blo)
+        hi = np.minimum(hi, bhi)
+        keep = (hi[:, 0] >= lo[:, 0]) & (hi[:, 1] >= lo[:, 1])
+        if not keep.all():
+            lo, hi = lo[keep], hi[keep]
+        p, _ = nearest_in_rectangles(x, lo, hi, bk.i_max)
         return p, int(keep.size)
 
 

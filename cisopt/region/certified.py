@@ -94,6 +94,7 @@ class Certificate:
             object.__setattr__(self, "boxes_hi", bhi)
         object.__setattr__(self, "_index", _SliceIndex(self.boxes_lo, self.boxes_hi,
                                                         self.domain[0]))
+        object.__setattr__(self, "_inner", {})
 
     # ------------------------------------------------------------ summary
     @property
@@ -122,13 +123,24 @@ class Certificate:
         sel = (self.lo[:, 0] <= vd) & (vd <= self.hi[:, 0])
         return self.lo[sel, 1:3], self.hi[sel, 1:3], self.verdict[sel]
 
-    def rectangles(self, vd: float) -> tuple[np.ndarray, np.ndarray]:
+    def rectangles(self, vd: float, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """The certified-stable rectangles ``(lo, hi)`` in ``(id, iq)`` at ``vd``.
 
-        The last few answers are kept: one projection asks for the same vd
-        up to three times (admission, projection, final check).
+        ``margin`` (A) shrinks every merged box by that much in id and iq
+        (boxes narrower than twice it drop out): a point inside lies at least
+        ``margin`` inside a certified box. The last few answers are kept: one
+        projection asks for the same vd up to three times.
         """
-        return self._index.at(float(vd))  # type: ignore[attr-defined]
+        if margin == 0.0:
+            return self._index.at(float(vd))  # type: ignore[attr-defined]
+        inner = self._inner.get(margin)  # type: ignore[attr-defined]
+        if inner is None:
+            d = np.array([0.0, margin, margin])
+            lo, hi = self.boxes_lo + d, self.boxes_hi - d
+            ok = np.all(hi[:, 1:] >= lo[:, 1:], axis=1)
+            inner = _SliceIndex(lo[ok], hi[ok], self.domain[0])
+            self._inner[margin] = inner  # type: ignore[attr-defined]
+        return inner.at(float(vd))
 
     # ------------------------------------------------------------ file
     def _content(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -206,6 +218,18 @@ class _SliceIndex:
         self.idx = idx
         self.lo_i, self.hi_i = lo[:, 1:3].copy(), hi[:, 1:3].copy()
         self._empty = (np.zeros((0, 2)), np.zeros((0, 2)))
+        # per bin: the rectangles of the boxes that cover the whole bin, prebuilt, and the
+        # few boxes that start or end inside it (filtered at the query)
+        self._full: list[tuple[np.ndarray, np.ndarray]] = []
+        self._part: list[np.ndarray] = []
+        for b in range(n_bins):
+            cand = idx[self.start[b]:self.start[b + 1]]
+            # a little wider than the bin: a vd the query maps here lies inside it, whatever
+            # the rounding of (vd - v0) / w
+            b0, b1 = self.v0 + b * self.w - 1e-6, self.v0 + (b + 1) * self.w + 1e-6
+            full = (lo[cand, 0] <= b0) & (hi[cand, 0] >= b1)
+            self._full.append((self.lo_i[cand[full]], self.hi_i[cand[full]]))
+            self._part.append(cand[~full])
         self._recent: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     def at(self, vd: float) -> tuple[np.ndarray, np.ndarray]:
@@ -247,9 +271,15 @@ class _SliceIndex:
         if not (self.v0 <= vd <= self.v1) or self.lo.shape[0] == 0:
             return self._empty
         b = min(int((vd - self.v0) / self.w), self.n_bins - 1)
-        cand = self.idx[self.start[b]:self.start[b + 1]]
-        sel = cand[(self.lo[cand, 0] <= vd) & (vd <= self.hi[cand, 0])]
-        return self.lo_i[sel], self.hi_i[sel]
+        part = self._part[b]
+        full_lo, full_hi = self._full[b]
+        if part.size == 0:
+            return full_lo, full_hi
+        sel = part[(self.lo[part, 0] <= vd) & (vd <= self.hi[part, 0])]
+        if sel.size == 0:
+            return full_lo, full_hi
+        return (np.concatenate([full_lo, self.lo_i[sel]]),
+                np.concatenate([full_hi, self.hi_i[sel]]))
 
 
 def merge_boxes(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
