@@ -249,3 +249,19 @@ def test_stationary_frame_simulation_refuses_bad_input():
         simulate_stationary([(150.0, 1.0, 0.0)], delay_frame="rotating")
     with pytest.raises(InvalidParameterError, match="seconds"):
         simulate_stationary([(150.0, 1.0, 0.0)], seconds=0.0)
+
+
+def test_rectangles_at_a_vd_are_exactly_the_boxes_that_contain_it():
+    """The per-bin index against brute force, bin edges included, with and without margin."""
+    cert = load_default_certificate()
+    vds = np.concatenate([np.random.default_rng(14).uniform(100, 200, 200),
+                          np.linspace(100, 200, 201)])
+    for margin in (0.0, 1e-5):
+        d = np.array([margin, margin])
+        for vd in vds:
+            lo, hi = cert.rectangles(vd, margin)
+            sel = (cert.boxes_lo[:, 0] <= vd) & (vd <= cert.boxes_hi[:, 0])
+            want_lo, want_hi = cert.boxes_lo[sel, 1:] + d, cert.boxes_hi[sel, 1:] - d
+            ok = np.all(want_hi >= want_lo, axis=1)
+            got = {tuple(r) for r in np.column_stack([lo, hi])}
+            assert got == {tuple(r) for r in np.column_stack([want_lo[ok], want_hi[ok]])}, vd
