@@ -25,7 +25,7 @@ from typing import Any
 
 __all__ = ["build_manifest", "git_revision", "write_sidecar", "sidecar_path", "json_default",
            "sha256_arrays", "canonical_json", "content_sha256", "write_hashed_npz",
-           "read_hashed_npz", "CONTENT_HASH"]
+           "read_hashed_npz", "check_file_arrays", "CONTENT_HASH"]
 
 _PACKAGES = ("cisopt", "numpy", "scipy", "control", "torch", "casadi", "osqp", "cvxpy",
              "gymnasium", "stable-baselines3")
@@ -231,6 +231,25 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
             raise ValueError(f"duplicate JSON key {k!r}")
         out[k] = v
     return out
+
+
+def check_file_arrays(invalid: Any, arrays: dict[str, Any], wanted: set[str], *, dtype: Any,
+                      what: str, context: str, extra: set[str] = frozenset()) -> None:
+    """A model file holds exactly the ``wanted`` arrays (plus ``extra``), all of ``dtype``.
+
+    ``invalid(reason)`` builds the error to raise; ``what`` names the kind of
+    file (``"region"``, ``"policy"``), ``context`` ends the array-set message.
+    """
+    import numpy as np
+
+    lacking = sorted(set(wanted) - set(arrays))
+    unexpected = sorted(set(arrays) - set(wanted) - set(extra))
+    if lacking or unexpected:
+        raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} ({context})")
+    for k, a in arrays.items():
+        if a.dtype != dtype:
+            raise invalid(f"array {k} has dtype {a.dtype.str}; {what} files store "
+                          f"{np.dtype(dtype).name}")
 
 
 def read_hashed_npz(path: str | Path, header_key: str, *, schema: str | tuple[str, ...],

@@ -31,7 +31,13 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError, InvalidParameterError, did_you_mean
-from cisopt.manifest import canonical_json, content_sha256, read_hashed_npz, write_hashed_npz
+from cisopt.manifest import (
+    canonical_json,
+    check_file_arrays,
+    content_sha256,
+    read_hashed_npz,
+    write_hashed_npz,
+)
 
 __all__ = ["Policy", "save_policy", "load_policy", "shipped_agents", "load_shipped_policy",
            "agents_dir", "SCHEMA", "PolicyFileError"]
@@ -235,14 +241,8 @@ def load_policy(path: str | Path) -> Policy:
     if cfg.get("system") is not None and not isinstance(cfg["system"], str):
         raise invalid(f"config.system must be a system name; got {cfg['system']!r}")
     wanted = [_names(i, i == n - 1) for i in range(n)]
-    flat = {k for names in wanted for k in names}
-    lacking, unexpected = sorted(flat - set(arrays)), sorted(set(arrays) - flat)
-    if lacking or unexpected:
-        raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} "
-                      f"(for n_layers = {n})")
-    for k, a in arrays.items():
-        if a.dtype != np.float32:
-            raise invalid(f"array {k} has dtype {a.dtype.str}; policy files store float32")
+    check_file_arrays(invalid, arrays, {k for names in wanted for k in names},
+                      dtype=np.float32, what="policy", context=f"for n_layers = {n}")
     try:
         policy = Policy([tuple(arrays[k] for k in names) for names in wanted], header)
     except CisoptError as exc:

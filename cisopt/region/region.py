@@ -41,7 +41,13 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError
-from cisopt.manifest import canonical_json, content_sha256, read_hashed_npz, write_hashed_npz
+from cisopt.manifest import (
+    canonical_json,
+    check_file_arrays,
+    content_sha256,
+    read_hashed_npz,
+    write_hashed_npz,
+)
 from cisopt.model import LABEL_METHODS, LabelResult, VSCParams, as_operating_points, system_of
 
 __all__ = [
@@ -546,14 +552,8 @@ def _file_layers(invalid: Any, header: dict[str, Any], arrays: dict[str, np.ndar
     if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= _MAX_LAYERS):
         raise invalid(f"n_layers must be an integer in [1, {_MAX_LAYERS}]; got {n!r}")
     wanted = {"in_mean", "in_std", *(f"{w}{k}" for k in range(n) for w in "Wb")}
-    lacking = sorted(wanted - set(arrays))
-    unexpected = sorted(set(arrays) - wanted - extra)
-    if lacking or unexpected:
-        raise invalid(f"arrays missing {lacking}, unexpected {unexpected[:5]} "
-                      f"(for n_layers = {n})")
-    for k, a in arrays.items():
-        if a.dtype != np.float64:
-            raise invalid(f"array {k} has dtype {a.dtype.str}; region files store float64")
+    check_file_arrays(invalid, arrays, wanted, extra=extra, dtype=np.float64, what="region",
+                      context=f"for n_layers = {n}")
     return [(arrays[f"W{k}"], arrays[f"b{k}"]) for k in range(n)]
 
 
