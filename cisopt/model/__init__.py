@@ -18,7 +18,7 @@ from :mod:`cisopt.model.plot` for figures), never from the submodules:
 * datasets and shapes: :func:`run_scan` and the scan files, :func:`slice_shape`.
 """
 
-from cisopt.model.certify import CellCertifier, CellResult, Verdict
+from cisopt.model.certify import CellCertifier, CellResult, Verdict, vertex_offsets
 from cisopt.model.circuit import (
     Thevenin,
     as_impedance,
@@ -119,6 +119,6 @@ __all__ = [
     "make_outer_loop", "mask_shape", "operating_point", "pade_realization", "pcc_equation",
     "run_scan", "save_scan", "scan_config", "simulate", "slice_shape", "solve_pcc_voltage",
     "system_names", "system_of", "system_params",
-    "CellCertifier", "CellResult", "Verdict", "DELAY_FRAMES", "StationaryResult",
+    "CellCertifier", "CellResult", "Verdict", "vertex_offsets", "DELAY_FRAMES", "StationaryResult",
     "simulate_stationary", "envelope_rate",
 ]

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cisopt.errors import InvalidParameterError
+from cisopt.model import vertex_offsets
 from cisopt.projection.base import (
     CURRENT_MARGIN,
     Bounds,
@@ -42,7 +43,7 @@ from cisopt.projection.base import (
 )
 from cisopt.region import Certificate, load_default_certificate
 
-_CORNERS = np.array([[1.0 if (k >> j) & 1 else -1.0 for j in range(3)] for k in range(8)])
+_CORNERS = vertex_offsets(3)
 
 __all__ = ["CertifiedProjector", "CertifiedGate", "nearest_in_rectangles", "gated",
            "GatedBisection", "GatedNlp", "GatedQp"]
@@ -98,6 +99,8 @@ class _CertifiedMixin:
 
     certificate: Certificate
     limits: Any
+    region: Any
+    name: str
 
     def _init_certificate(self, certificate: Certificate | None, region_params: Any) -> None:
         cert = certificate if certificate is not None else load_default_certificate(
@@ -106,6 +109,13 @@ class _CertifiedMixin:
             raise InvalidParameterError(
                 f"certificate must be a cisopt.region.Certificate; got {type(cert).__name__}")
         self.certificate = cert
+
+    def _region_changed(self) -> None:
+        """A certificate holds for one system: a region for other parameters is refused."""
+        if self.region.params != self.certificate.params:
+            raise InvalidParameterError(
+                f"the {self.name} filter's certificate holds for one system; a region for "
+                "other parameters (another grid) needs its own certificate")
 
     #: Half-width (V and A) of the small box whose corners :meth:`stability_margin` checks.
     stencil: float = 2e-4
@@ -187,12 +197,6 @@ class CertifiedProjector(_CertifiedMixin, Projector):
         super().__init__(*args, **kwargs)
         self._init_certificate(certificate, self.region.params)
 
-    def _region_changed(self) -> None:
-        if self.region.params != self.certificate.params:
-            raise InvalidParameterError(
-                "the certified projector's certificate holds for one system; a region for "
-                "other parameters (another grid) needs its own certificate")
-
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
         out = i_u.copy()
@@ -243,12 +247,6 @@ class CertifiedGate(_CertifiedMixin, Projector):
         """Follow the inner projector's region (the certificate must still hold)."""
         self.inner.use_region(region)
         super().use_region(region)
-
-    def _region_changed(self) -> None:
-        if self.region.params != self.certificate.params:
-            raise InvalidParameterError(
-                "the certified gate's certificate holds for one system; a region for other "
-                "parameters (another grid) needs its own certificate")
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
         n = i_u.shape[0]
