@@ -232,18 +232,6 @@ class _Stationary:
             return self.estar0
         return self.estar0 * np.exp(1j * self.p.w0 * t)
 
-    def _vcc(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The PCC voltage ``v`` without the converter voltage, and ``e`` -> ``v`` gain."""
-        p = self.p
-        i = self._get(x, "i")
-        vg = self.vg0 * np.exp(1j * p.w0 * t)
-        if p.lcl:
-            ig = self._get(x, "ig")
-            return self._get(x, "vc") + p.Rd * (i - ig), np.zeros(1)
-        # Lf di/dt = e - v - Rf i and Lg di/dt = v - vg - Rg i
-        return (-p.Lg * p.Rf * i + p.Lf * (vg + p.Rg * i)) / (p.Lf + p.Lg), \
-            np.array([p.Lg / (p.Lf + p.Lg)])
-
     def _controller(self, x: np.ndarray, t: float, v: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(estar_c, theta_abs, eps, i_c, v_c, iref)`` at state ``x`` and PCC voltage ``v``."""
         p = self.p
@@ -276,8 +264,14 @@ class _Stationary:
         return q_delayed
 
     def _pcc(self, x: np.ndarray, t: float, e: np.ndarray) -> np.ndarray:
-        base, gain = self._vcc(x, t)
-        return base + (gain[0] * e if gain.size and gain[0] else 0.0)
+        """The PCC voltage given the converter voltage ``e``."""
+        p = self.p
+        i = self._get(x, "i")
+        if p.lcl:  # v = vc + Rd (i - ig): a state output
+            return self._get(x, "vc") + p.Rd * (i - self._get(x, "ig"))
+        # algebraic: Lf di/dt = e - v - Rf i and Lg di/dt = v - vg - Rg i
+        vg = self.vg0 * np.exp(1j * p.w0 * t)
+        return (p.Lg * (e - p.Rf * i) + p.Lf * (vg + p.Rg * i)) / (p.Lf + p.Lg)
 
     def q(self, x: np.ndarray, t: float, q_delayed: np.ndarray) -> np.ndarray:
         """The quantity the delay carries, at state ``x`` and time ``t``.
