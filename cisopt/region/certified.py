@@ -510,15 +510,25 @@ def default_certificate_path(params: VSCParams | None = None) -> Path:
     return Path(str(resources.files("cisopt.data") / fname))
 
 
+@lru_cache(maxsize=8)
+def _load_shipped(path: str, mtime_ns: int) -> Certificate:
+    # a certificate is immutable: one read per file and version per process, shared by
+    # every certified projector and gate (the query caches it holds are pure)
+    return Certificate.load(path)
+
+
 def load_default_certificate(params: VSCParams | None = None) -> Certificate:
-    """The shipped certificate for ``params`` (it must be for exactly these parameters)."""
+    """The shipped certificate for ``params`` (it must be for exactly these parameters).
+
+    Read once per process (and again if the file changes).
+    """
     params = params if params is not None else VSCParams()
     path = default_certificate_path(params)
     if not path.is_file():
         raise CertificateFileError(
             f"no certificate is shipped for system {system_of(params)!r} ({path.name}); "
             "make one with: cisopt certify --system NAME --output FILE")
-    cert = Certificate.load(path)
+    cert = _load_shipped(str(path), path.stat().st_mtime_ns)
     if cert.params != params:
         raise CertificateFileError(
             f"the shipped certificate '{path.name}' is for other parameters than these; "
