@@ -807,7 +807,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = bench_projection(n=args.n, seed=args.seed, methods=tuple(args.methods),
                             oracle_n=args.oracle_n, region=region,
-                            progress=_Progress("methods"), multistart=args.multistart)
+                            progress=_Progress("methods"), multistart=args.multistart,
+                            batch=args.batch)
     print(format_table(rows))
     lim = OperatingLimits()
     print(f"\n{args.n} tentative actions over the action box, vd in [{lim.v_min:g}, "
@@ -818,7 +819,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         out.write_text(json.dumps(rows_to_dicts(rows), indent=2) + "\n")
         write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
             "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
-            "multistart": args.multistart, "params": params.to_dict()}))
+            "multistart": args.multistart, "batch": args.batch, "params": params.to_dict()}))
     return 0
 
 
@@ -1284,6 +1285,9 @@ def _parser_bench(sub) -> None:
                    "the certified ones where no certificate is shipped for the system)")
     b.add_argument("--oracle-n", type=_int_in(1, MAX_BENCH_N), default=200,
                    help="actions for the slow oracle (default 200)")
+    b.add_argument("--batch", type=_int_in(1, MAX_BENCH_N), default=1024,
+                   help="size of the batched calls: throughput and equality with the "
+                   "one-at-a-time answers (default 1024)")
     b.add_argument("--multistart", action="store_true",
                    help="add nlp and qp rows with a second start from the bisection answer")
     b.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")

@@ -204,8 +204,10 @@ def test_same_action_same_state_same_answer(name):
     reverse = p.project(a[::-1], v[::-1]).action[::-1]
     singles = np.array([p.project(a[k:k + 1], v[k]).action[0] for k in range(len(a))])
     assert np.array_equal(first, again)
-    assert np.array_equal(first, reverse)
-    assert np.array_equal(first, singles)
+    # a batch steps its points in lockstep through batched matrix products, whose last
+    # bits depend on the batch: equal to 1e-9 A (times vd <= 200 V), not to the bit
+    np.testing.assert_allclose(reverse, first, rtol=0, atol=2e-7)
+    np.testing.assert_allclose(singles, first, rtol=0, atol=2e-7)
 
 
 def test_the_papers_stateful_bisection_is_still_there():
@@ -282,9 +284,11 @@ def test_projected_points_read_back_inside(method, system, tmp_path):
     # the file holds the projector's own numbers, to the bit
     ops = np.array([[float(r["vd"]), float(r["id"]), float(r["iq"])] for r in rows])
     p = make_projector(method, region=load_default_region(system_params(system)))
-    res = p.project_currents(np.array([[float(r["vd"]), float(r["id_raw"]), float(r["iq_raw"])]
-                                       for r in rows]))
-    assert np.array_equal(ops, res.op)
+    # (`cisopt project` projects each row alone, as a controller does)
+    again = np.concatenate([
+        p.project_currents(np.array([[float(r["vd"]), float(r["id_raw"]), float(r["iq_raw"])]]))
+        .op for r in rows])
+    assert np.array_equal(ops, again)
     # the current limit holds as read back, and after a float32 round trip
     assert np.all(np.hypot(ops[:, 1], ops[:, 2]) <= p.limits.i_max)
     i32 = ops[:, 1:].astype(np.float32).astype(float)

@@ -183,7 +183,8 @@ class ForgetfulReset(BisectionProjector):
     name = "forgetful-reset"
 
     def __init__(self, *args, **kwargs):
-        super().__init__(*args, update_anchors=True, **kwargs)  # the paper's stateful mode
+        # the paper's stateful mode: Algorithm 2's anchors and Algorithm 1's random stream
+        super().__init__(*args, update_anchors=True, search="paper", **kwargs)
 
     def reset(self):
         if not hasattr(self, "rng"):

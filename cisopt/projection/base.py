@@ -29,6 +29,7 @@ the fallback chain, and returns a :class:`ProjectionResult`.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -117,6 +118,11 @@ class Bounds:
         The one implementation of A_op membership.
         """
         i = np.asarray(i, dtype=float)
+        if i.shape == (1, 2):  # one point: Python floats (the control-loop case)
+            x, y = float(i[0, 0]), float(i[0, 1])
+            return np.array([float(self.id_lo[0]) - tol <= x <= float(self.id_hi[0]) + tol
+                             and abs(y) <= float(self.iq_max[0]) + tol
+                             and math.hypot(x, y) <= self.i_max + tol])
         shape = (-1,) + (1,) * (i.ndim - 2)
         lo, hi = self.id_lo.reshape(shape), self.id_hi.reshape(shape)
         qm = self.iq_max.reshape(shape)
@@ -149,6 +155,9 @@ class Bounds:
         return Bounds(self.vd, self.id_lo + m, self.id_hi - m, self.iq_max - m, self.i_max - m)
 
     def __getitem__(self, k: slice | np.ndarray | int) -> Bounds:
+        if (isinstance(k, np.ndarray) and k.dtype.kind == "i" and k.size == self.vd.size
+                and (k.size == 1 and k[0] == 0 or np.array_equal(k, np.arange(k.size)))):
+            return self  # the whole set, in order (bounds are never modified in place)
         sel = np.atleast_1d(np.arange(self.vd.size)[k])
         return Bounds(self.vd[sel], self.id_lo[sel], self.id_hi[sel], self.iq_max[sel],
                       self.i_max)
@@ -272,6 +281,7 @@ class Projector(ABC):
         self.logit_margin = LOGIT_MARGIN
         self.current_margin = CURRENT_MARGIN
         self._fallback_lattice = _polar_lattice(self.limits.i_max)
+        self._box = np.array([self.limits.p_max, self.limits.q_max])
 
     def use_region(self, region: StabilityRegion) -> None:
         """Project onto ``region`` from now on (a grid-adaptive filter's conditioned region).
@@ -307,7 +317,7 @@ class Projector(ABC):
         What the methods search on: ``>= 0`` where a moved point may land. At
         currents ``i`` (n, 2) and ``vd`` (n,); ``-inf`` outside the region's domain.
         """
-        return self.region.margin(np.column_stack([vd, i]), self.tau,
+        return self.region.margin(np.concatenate([vd[:, None], i], axis=1), self.tau,
                                   validate=False) - self.logit_margin
 
     def stability_margin(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
@@ -317,7 +327,8 @@ class Projector(ABC):
         overrides it with the eigenvalue margin beyond its required one (1/s).
         The safety filter's voltage guard asks this of the post-action point.
         """
-        return self.region.margin(np.column_stack([vd, i]), self.tau, validate=False)
+        return self.region.margin(np.concatenate([vd[:, None], i], axis=1), self.tau,
+                                  validate=False)
 
     def stable(self, vd: np.ndarray, i: np.ndarray) -> np.ndarray:
         """The stability check of the guarantee: DNN2 >= tau (the oracle: eigenvalues)."""
@@ -370,14 +381,17 @@ class Projector(ABC):
                 f"got {np.shape(actions)}"
             )
         n = a.shape[0]
-        bad = ~np.isfinite(a)
-        if bad.any():
-            r, c = np.argwhere(bad)[0]
+        if not np.isfinite(a).all():
+            r, c = np.argwhere(~np.isfinite(a))[0]
             raise InvalidOperatingPointError(
                 f"{('P', 'Q')[c]} must be a finite number (row {r}); got {float(a[r, c])!r}"
             )
         lim = self.limits
-        v = _batch_values("vd", vd, n, 0.0, np.inf, " V", strict_lo=True)
+        if isinstance(vd, (float, int, np.floating)) and not isinstance(vd, bool) and (
+                math.isfinite(vd) and vd > 0.0):
+            v = np.full(n, float(vd))  # the control loop's case: one measured scalar
+        else:
+            v = _batch_values("vd", vd, n, 0.0, np.inf, " V", strict_lo=True)
         s = None if soc is None else _batch_values("soc", soc, n, lim.soc_min, lim.soc_max, "")
         return a, v, s
 
@@ -397,37 +411,52 @@ class Projector(ABC):
             >>> Status(res.status[0]).name, bool(res.distance[0] > 0)
             ('PROJECTED', True)
         """
+        one = self._project_one(actions, vd, soc)
+        if one is not None:
+            return one
         a, v, s = self._validate(actions, vd, soc)
         t0 = time.perf_counter()
         n = a.shape[0]
         i_u = a / v[:, None]
         lim = self.limits
         in_range = (v >= lim.v_min) & (v <= lim.v_max)
-        i = np.zeros((n, 2))
-        status = np.full(n, Status.INFEASIBLE, dtype=np.int8)
-        evals = np.zeros(n, dtype=int)
-        iters = np.zeros(n, dtype=int)
-        reasons = [
-            "" if ok else f"measured vd {v[k]:.1f} V outside [{lim.v_min:g}, {lim.v_max:g}] V: "
-            "no admissible action (paper eq. 10), zero power executed"
-            for k, ok in enumerate(in_range)
-        ]
-        sel = np.flatnonzero(in_range)
-        if sel.size:
-            out = self._project_in_range(a[sel], v[sel], i_u[sel],
-                                         None if s is None else s[sel])
-            i[sel], status[sel], evals[sel], iters[sel] = out[:4]
-            for j, k in enumerate(sel):
-                reasons[k] = out[4][j]
+        if in_range.all():
+            i, status, evals, iters, reasons, action = self._project_in_range(a, v, i_u, s)
+        else:
+            i = np.zeros((n, 2))
+            status = np.full(n, Status.INFEASIBLE, dtype=np.int8)
+            evals = np.zeros(n, dtype=int)
+            iters = np.zeros(n, dtype=int)
+            reasons = [
+                "" if ok else f"measured vd {v[k]:.1f} V outside [{lim.v_min:g}, "
+                f"{lim.v_max:g}] V: no admissible action (paper eq. 10), zero power executed"
+                for k, ok in enumerate(in_range)
+            ]
+            sel = np.flatnonzero(in_range)
+            action = None
+            if sel.size:
+                out = self._project_in_range(a[sel], v[sel], i_u[sel],
+                                             None if s is None else s[sel])
+                i[sel], status[sel], evals[sel], iters[sel] = out[:4]
+                for j, k in enumerate(sel):
+                    reasons[k] = out[4][j]
+        if action is None:
+            # an unchanged action is returned exactly as given (not through i * vd)
+            action = np.where((status == Status.UNCHANGED)[:, None], a, i * v[:, None])
+        op = np.empty((n, 3))
+        op[:, 0] = v
+        op[:, 1:] = i
+        raw = np.empty((n, 3))
+        raw[:, 0] = v
+        raw[:, 1:] = i_u
+        d = i - i_u
         wall = time.perf_counter() - t0
-        # an unchanged action is returned exactly as given (not through i * vd)
-        action = np.where((status == Status.UNCHANGED)[:, None], a, i * v[:, None])
         return ProjectionResult(
             action=action,
-            op=np.column_stack([v, i]),
-            raw_op=np.column_stack([v, i_u]),
+            op=op,
+            raw_op=raw,
             status=np.asarray(status, dtype=np.int8),
-            distance=np.hypot(*(i - i_u).T),
+            distance=np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]),
             evals=evals,
             iterations=iters,
             wall_time=wall,
@@ -435,15 +464,68 @@ class Projector(ABC):
             method=self.name,
         )
 
+    def _project_one(self, actions: object, vd: object, soc: object) -> ProjectionResult | None:
+        """:meth:`project` of one valid action at a scalar vd in range, with Python floats.
+
+        The control loop's call: the same steps and the same arithmetic as the
+        batch path (which it calls for every filter but ``none``), without the
+        array bookkeeping around them. Returns None for anything else - a
+        batch, an array vd, bad input or a vd out of range - which the general
+        path handles (and reports).
+        """
+        a = actions if isinstance(actions, np.ndarray) else np.asarray(actions, dtype=float)
+        if a.shape not in ((1, 2), (2,)) or a.dtype != np.float64 or not isinstance(
+                vd, (float, int)) or isinstance(vd, bool):
+            return None
+        P, Q = a.ravel().tolist()
+        v = float(vd)
+        lim = self.limits
+        if not (math.isfinite(P) and math.isfinite(Q) and lim.v_min <= v <= lim.v_max):
+            return None
+        s = None
+        if soc is not None:
+            if not (isinstance(soc, (float, int)) and not isinstance(soc, bool)
+                    and lim.soc_min <= soc <= lim.soc_max):
+                return None
+            s = np.array([float(soc)])
+        t0 = time.perf_counter()
+        if self.guarantee is Guarantee.BOX:
+            Pc, Qc = min(max(P, -lim.p_max), lim.p_max), min(max(Q, -lim.q_max), lim.q_max)
+            st = int(Status.UNCHANGED if (Pc == P and Qc == Q) else Status.PROJECTED)
+            i0, i1, ev, it, why = Pc / v, Qc / v, 0, 0, ""
+        else:
+            a2 = a.reshape(1, 2)
+            i, status, evals, iters, reasons, _ = self._project_in_range(
+                a2, np.array([v]), a2 / v, s)
+            i0, i1 = i[0].tolist()
+            st, ev, it, why = int(status[0]), int(evals[0]), int(iters[0]), reasons[0]
+            Pc, Qc = (P, Q) if st == Status.UNCHANGED else (i0 * v, i1 * v)
+        u0, u1 = P / v, Q / v
+        d0, d1 = i0 - u0, i1 - u1
+        wall = time.perf_counter() - t0
+        return ProjectionResult(
+            action=np.array([[Pc, Qc]]),
+            op=np.array([[v, i0, i1]]),
+            raw_op=np.array([[v, u0, u1]]),
+            status=np.array([st], dtype=np.int8),
+            distance=np.array([math.sqrt(d0 * d0 + d1 * d1)]),
+            evals=np.array([ev]),
+            iterations=np.array([it]),
+            wall_time=wall,
+            reason=(why,),
+            method=self.name,
+        )
+
     def _project_in_range(self, a: np.ndarray, v: np.ndarray, i_u: np.ndarray,
                           s: np.ndarray | None) -> tuple:
         """The hook, the final guarantee check and the fallback chain for vd in range."""
         n = a.shape[0]
-        exact = self.bounds(v, s)
         if self.guarantee is Guarantee.BOX:
-            i = self.clip_box(a) / v[:, None]
-            status = np.where(np.all(i == i_u, axis=1), Status.UNCHANGED, Status.PROJECTED)
-            return i, status, np.zeros(n, dtype=int), np.zeros(n, dtype=int), [""] * n
+            act = np.minimum(np.maximum(a, -self._box), self._box)  # (np.clip is slower)
+            status = (act != a).any(axis=1).view(np.int8)  # UNCHANGED 0, PROJECTED 1
+            zero = np.zeros(n, dtype=int)
+            return act / v[:, None], status, zero, zero, [""] * n, act
+        exact = self.bounds(v, s)
         i = i_u.copy()
         status = np.full(n, Status.UNCHANGED, dtype=np.int8)
         evals = np.zeros(n, dtype=int)
@@ -455,10 +537,10 @@ class Projector(ABC):
         except Exception as exc:  # the region or the model itself failed: nothing is checked
             why = f"admissibility check failed ({type(exc).__name__}: {exc}); zero power executed"
             return (np.zeros((n, 2)), np.full(n, Status.INFEASIBLE, dtype=np.int8), evals,
-                    iters, [why] * n)
+                    iters, [why] * n, None)
         todo = np.flatnonzero(~raw_ok)
         if todo.size == 0:
-            return i, status, evals, iters, reasons
+            return i, status, evals, iters, reasons, a
         # 2. the method moves the others into the target set (A_op and S_tau with margins)
         b = exact[todo].shrunk(self.current_margin)
         try:
@@ -500,7 +582,7 @@ class Projector(ABC):
             reasons[k] += extra
             if st is Status.INFEASIBLE:
                 reasons[k] += "; no admissible fallback found, zero power executed"
-        return i, status, evals, iters, reasons
+        return i, status, evals, iters, reasons, None
 
     def project_currents(self, ops: object, soc: object | None = None) -> ProjectionResult:
         """Project tentative operating points ``(n, 3)`` = (vd, id, iq)."""

@@ -30,8 +30,9 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "bench_projection", "format_table", "exact_distances", "rows_to_dicts",
-           "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
+__all__ = ["BenchRow", "Dnn2Cost", "PAPER_ROW", "bench_projection", "dnn2_cost", "format_table",
+           "exact_distances", "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES",
+           "SLICE_METHODS"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,55 @@ class BenchRow:
     evals_per_action: float
     fallbacks: int
     infeasible: int
+    #: Median latency of projected actions in multiples of one DNN2 evaluation
+    #: (batch 1) measured in the same run.
+    latency_dnn2_evals: float = float("nan")
+    #: Batch size of the batched figures.
+    batch: int = 0
+    #: Actions per second projected in calls of ``batch`` actions.
+    batched_actions_per_s: float = float("nan")
+    #: Largest |batched - one at a time| of the executed currents (A) and the
+    #: number of actions whose status differs.
+    batch_max_diff: float = float("nan")
+    batch_status_diff: int = 0
+    #: Projected actions that fell back because a solver (IPOPT, OSQP) failed.
+    solver_fallbacks: int = 0
+    #: The yardstick, measured in the same run: one DNN2 evaluation of one point (µs),
+    #: and per point in calls of ``batch`` points (µs).
+    dnn2_single_us: float = float("nan")
+    dnn2_batched_us_per_point: float = float("nan")
+
+
+@dataclass(frozen=True)
+class Dnn2Cost:
+    """The yardstick of the latency figures: one DNN2 evaluation, measured in the same run."""
+
+    single_us: float  #: median time of one point, one call (numpy, batch 1)
+    batched_us_per_point: float  #: time per point in calls of ``batch`` points
+    batch: int
+
+
+def dnn2_cost(region: StabilityRegion, batch: int = 1024, reps: int = 2000,
+              seed: int = 0) -> Dnn2Cost:
+    """Time one DNN2 evaluation (batch 1, median of ``reps``) and per point at ``batch``."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(region.domain, dtype=float).T
+    pts = rng.uniform(lo, hi, (max(batch, 1), 3))
+    one = pts[:1]
+    for _ in range(50):
+        region.logit_trusted(one)
+    ts = np.empty(reps)
+    for k in range(reps):
+        t0 = time.perf_counter()
+        region.logit_trusted(one)
+        ts[k] = time.perf_counter() - t0
+    tb = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        region.logit_trusted(pts)
+        tb.append(time.perf_counter() - t0)
+    return Dnn2Cost(float(np.median(ts) * 1e6), float(np.median(tb) / len(pts) * 1e6),
+                    len(pts))
 
 
 def exact_distances(region: StabilityRegion, actions: np.ndarray, vd: np.ndarray,
@@ -76,6 +126,11 @@ def exact_distances(region: StabilityRegion, actions: np.ndarray, vd: np.ndarray
     return out
 
 
+#: Row label of the paper's Algorithm 1 as printed (``bisection`` with ``search="paper"``),
+#: added beside ``bisection`` for comparison.
+PAPER_ROW = "bisection (paper search)"
+
+
 def bench_projection(
     *,
     n: int = 10_000,
@@ -85,14 +140,25 @@ def bench_projection(
     region: StabilityRegion | None = None,
     progress=None,
     multistart: bool = False,
+    batch: int = 1024,
+    paper: bool = True,
+    extra: dict | None = None,
 ) -> list[BenchRow]:
-    """Run the benchmark; returns one row per method.
+    """Run the benchmark; returns one row per method (each carries the DNN2 yardstick).
 
-    ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the
-    bisection answer (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`).
+    ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the bisection answer
+    (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`). ``paper`` adds the
+    row :data:`PAPER_ROW` beside ``bisection``. ``batch`` is the size of the batched
+    calls (throughput, and equality with the one-at-a-time answers). ``extra`` maps row
+    labels to further projectors (objects with ``project``, ``bounds``, ``margin``,
+    ``guarantee`` and ``region`` like a :class:`~cisopt.projection.Projector`).
     """
     methods = tuple(PROJECTORS) if methods is None else tuple(methods)
-    projs = {m: make_projector(m, **({"region": region} if region else {})) for m in methods}
+    kw = {"region": region} if region else {}
+    projs = {m: make_projector(m, **kw) for m in methods}
+    if paper and "bisection" in methods:
+        projs[PAPER_ROW] = make_projector("bisection", search="paper", **kw)
+    projs.update(extra or {})
     if multistart:
         for m in ("nlp", "qp"):
             if m in methods:
@@ -105,6 +171,7 @@ def bench_projection(
     actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
     ref_proj = make_projector("bisection", region=any_p.region)
     d_ref = exact_distances(any_p.region, actions, vd, ref_proj)
+    cost = dnn2_cost(any_p.region, batch=batch, seed=seed)
     rows = []
     for m, p in projs.items():
         k = min(n, oracle_n) if m == "oracle" else n
@@ -114,16 +181,24 @@ def bench_projection(
         lat = np.empty(k)
         singles = []
         for j in range(k):
+            aj, vj = a[j : j + 1], float(v[j])
             t0 = time.perf_counter()
-            singles.append(p.project(a[j : j + 1], v[j]))
+            singles.append(p.project(aj, vj))
             lat[j] = time.perf_counter() - t0
         if hasattr(p, "reset"):
             p.reset()
-        t0 = time.perf_counter()
-        batch = p.project(a, v)
-        t_batch = time.perf_counter() - t0
+        nb = max(1, min(batch, k))
+        t_batch = 0.0
+        batched = []
+        for j in range(0, k, nb):
+            t0 = time.perf_counter()
+            batched.append(p.project(a[j : j + nb], v[j : j + nb]))
+            t_batch += time.perf_counter() - t0
         op = np.concatenate([r.op for r in singles])
         status = np.concatenate([r.status for r in singles])
+        op_b = np.concatenate([r.op for r in batched])
+        status_b = np.concatenate([r.status for r in batched])
+        reasons = [why for r in singles for why in r.reason]
         dist = np.concatenate([r.distance for r in singles])
         evals = np.concatenate([r.evals for r in singles])
         b = p.bounds(v, None)
@@ -152,33 +227,57 @@ def bench_projection(
             evals_per_action=float(evals.mean()),
             fallbacks=int((status == Status.FALLBACK).sum()),
             infeasible=int((status == Status.INFEASIBLE).sum()),
+            latency_dnn2_evals=(float(np.median(lat[need]) * 1e6 / cost.single_us)
+                                if need.any() else float("nan")),
+            batch=nb,
+            batched_actions_per_s=float(k / t_batch),
+            batch_max_diff=float(np.max(np.abs(op_b[:, 1:3] - op[:, 1:3]))),
+            batch_status_diff=int((status_b != status).sum()),
+            dnn2_single_us=cost.single_us,
+            dnn2_batched_us_per_point=cost.batched_us_per_point,
+            solver_fallbacks=sum(1 for st, why in zip(status, reasons, strict=True)
+                                 if st == Status.FALLBACK and _solver_failure(why)),
         ))
-        del batch
         if progress is not None:
             progress(len(rows), len(projs))
     return rows
 
 
+def _solver_failure(reason: str) -> bool:
+    """Whether a fallback's reason names a solver failure (IPOPT, OSQP, a raised solver)."""
+    return any(w in reason for w in ("IPOPT", "OSQP", "raised", "Error"))
+
+
 def format_table(rows: list[BenchRow]) -> str:
-    """Markdown table of the benchmark rows."""
-    head = ("| method | n | in S∩A_op | truly stable | ratio median | ratio max | not nearest "
-            "(ratio > 1.01) | latency of "
-            "projected actions, median / p95 / p99 (µs) | latency, all actions, median (µs) | "
-            "batched (µs/action) | evals/action | fallbacks |")
-    sep = "|" + "---|" * 12
+    """Markdown table of the benchmark rows, and a line with the DNN2 yardstick."""
+    head = ("| method | n | in S∩A_op | truly stable | ratio median / max | not nearest "
+            "(ratio > 1.01) | latency of projected actions, median / p95 / p99 (µs) | "
+            "median ÷ one DNN2 evaluation | latency, all actions, median (µs) | "
+            "batched (actions/s) | batched = one at a time (max diff, A) | evals/action | "
+            "fallbacks (solver) |")
+    sep = "|" + "---|" * 13
     lines = [head, sep]
     for r in rows:
-        ratio_med = "—" if np.isnan(r.ratio_median) else f"{r.ratio_median:.4f}"
-        ratio_max = "—" if np.isnan(r.ratio_max) else f"{r.ratio_max:.3f}"
-        nn = "—" if np.isnan(r.ratio_median) else f"{100 * r.not_nearest:.2f} %"
+        has_ratio = not np.isnan(r.ratio_median)
+        ratio = f"{r.ratio_median:.4f} / {r.ratio_max:.3f}" if has_ratio else "—"
+        nn = f"{100 * r.not_nearest:.2f} %" if has_ratio else "—"
+        mult = "—" if np.isnan(r.latency_dnn2_evals) else f"{r.latency_dnn2_evals:.1f}"
+        same = ("—" if np.isnan(r.batch_max_diff) else
+                f"{r.batch_max_diff:.1e}" + (f" ({r.batch_status_diff} statuses differ)"
+                                             if r.batch_status_diff else ""))
         lines.append(
             f"| {r.method} | {r.n} | {100 * r.in_safe_set:.2f} % | {100 * r.truly_stable:.2f} % | "
-            f"{ratio_med} | {ratio_max} | {nn} | {r.latency_median_us:.0f} / "
-            f"{r.latency_p95_us:.0f} / "
-            f"{r.latency_p99_us:.0f} | {r.latency_all_median_us:.0f} | "
-            f"{r.batched_us_per_action:.1f} | {r.evals_per_action:.1f} | "
-            f"{r.fallbacks} |"
+            f"{ratio} | {nn} | {r.latency_median_us:.0f} / {r.latency_p95_us:.0f} / "
+            f"{r.latency_p99_us:.0f} | {mult} | {r.latency_all_median_us:.0f} | "
+            f"{r.batched_actions_per_s:,.0f} | {same} | {r.evals_per_action:.1f} | "
+            f"{r.fallbacks} ({r.solver_fallbacks}) |"
         )
+    if rows and not np.isnan(rows[0].dnn2_single_us):
+        r = rows[0]
+        lines.append("")
+        lines.append(f"One DNN2 evaluation (numpy, this machine, same run): {r.dnn2_single_us:.1f} "
+                     f"µs for one point; {r.dnn2_batched_us_per_point:.2f} µs per point in calls "
+                     f"of {r.batch}. Batched figures: calls of {r.batch} actions.")
     return "\n".join(lines)
 
 

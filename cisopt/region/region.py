@@ -265,6 +265,9 @@ class StabilityRegion:
             box = np.asarray(self.domain, dtype=np.float64)
             cached = self.__dict__["_box"] = (self.domain, box[:, 0].copy(), box[:, 1].copy())
         _, lo, hi = cached
+        if o.shape == (1, 3):  # one point: Python floats
+            x = o[0].tolist()
+            return np.array([all(lo[k] <= x[k] <= hi[k] for k in range(3))])
         return ((o >= lo) & (o <= hi)).all(axis=1)
 
     # ------------------------------------------------------------ numpy
@@ -272,15 +275,33 @@ class StabilityRegion:
         self, ops: object, *, validate: bool = True
     ) -> tuple[np.ndarray, list[np.ndarray]]:
         o = as_operating_points(ops) if validate else ops
-        x = (o - self.in_mean) / self.in_std
         act, _ = _ACT[self.activation]
+        layers = self._folded()
         hs = []
-        h = x
-        for W, b in self.weights[:-1]:
-            h = act(h @ W.T + b)
+        h = o
+        for WT, b in layers[:-1]:
+            h = act(h @ WT + b)
             hs.append(h)
-        W, b = self.weights[-1]
-        return (h @ W.T + b)[:, 0], hs
+        WT, b = layers[-1]
+        return (h @ WT + b)[:, 0], hs
+
+    def _folded(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The layers as :meth:`_forward` uses them: ``[(W.T, b), ...]``, contiguous.
+
+        The input standardization is folded into the first layer
+        (``W0 / in_std`` and ``b0 - (W0 / in_std) in_mean``), which saves two
+        array operations per evaluation. Built once per set of arrays (the
+        arrays of a region are not modified in place).
+        """
+        key = (id(self.weights), id(self.in_mean), id(self.in_std))
+        cached = self.__dict__.get("_folded_cache")
+        if cached is None or cached[0] != key:
+            (W0, b0), *rest = self.weights
+            W0f = W0 / self.in_std
+            layers = [(np.ascontiguousarray(W0f.T), b0 - W0f @ self.in_mean)]
+            layers += [(np.ascontiguousarray(W.T), b) for W, b in rest]
+            cached = self.__dict__["_folded_cache"] = (key, layers)
+        return cached[1]
 
     def logit(self, ops: object) -> np.ndarray:
         """DNN2 logit ``log(p / (1 - p))`` for ``(n, 3)`` points, shape ``(n,)``.
