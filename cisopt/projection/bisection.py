@@ -1,11 +1,14 @@
-"""`bisection`: the paper's CIS projection layer (Algorithm 1), batched.
+"""`bisection`: the paper's CIS projection layer (Algorithm 1) and its fast ray searches.
 
-For a tentative point ``o_u`` outside ``S_tau ∩ A_op``:
+Both find, for a tentative point ``o_u`` outside ``S_tau ∩ A_op``, the
+smallest radius around ``o_u`` at which some search direction reaches the
+admissible set, starting from the reference ``o_ref``: the nearest anchor
+admissible at the measured ``vd`` (anchors are re-checked at every call,
+since a point admissible at one vd need not be at another).
 
-1. choose the reference ``o_ref``: the nearest anchor that is admissible at
-   the measured ``vd`` (anchors are re-checked at every call, since a point
-   admissible at one vd need not be at another); ``r_min = 0``,
-   ``r_max = ||o_ref - o_u||``, the current projection is ``o_ref``;
+``search="paper"`` is Algorithm 1 as printed:
+
+1. ``r_min = 0``, ``r_max = ||o_ref - o_u||``, the current projection is ``o_ref``;
 2. for ``g = 0 .. G_max``: stop when ``r_max - r_min < eps_r``; otherwise test
    ``r = (r_min + r_max) / 2``: candidates on the circle of radius ``r``
    around ``o_u`` along the directions to every admissible anchor plus ``M``
@@ -13,14 +16,36 @@ For a tentative point ``o_u`` outside ``S_tau ∩ A_op``:
    this radius go through one DNN2 call**; if any candidate is admissible,
    the one with the largest DNN2 margin becomes the projection and
    ``r_max = r``, else ``r_min = r``;
-3. the projected points join the anchor set (Algorithm 2, line 11; first in,
-   first out beyond ``max_anchors``).
+3. with ``update_anchors``, the projected points join the anchor set
+   (Algorithm 2, line 11; first in, first out beyond ``max_anchors``).
+
+``search="illinois"`` (the default) uses the logit's smoothness instead of
+fixed halvings and a few well-chosen directions instead of many random ones
+(:mod:`cisopt.projection.rays`):
+
+0. outside the bounds, the ray towards the nearest point of A_op: if that
+   point is admissible it is the nearest admissible point (one evaluation);
+1. the ray towards ``o_ref``: its entry radius into the target set by the
+   Illinois method (a bracketing root finder: regula falsi with the retained
+   end's value halved, each trial kept ``0.4 eps_r`` from the bracket ends so
+   that the bracket closes, the bounds' entry point tried first);
+2. ``refine`` times, the ray along the DNN2 gradient at the present answer
+   (at the nearest boundary point the gradient points back at ``o_u``),
+   searched the same way within the present radius, kept if nearer;
+3. ``fan_rounds`` times, the paper's inner search at one radius: the fan of
+   ``M`` evenly spaced directions (a seeded random rotation) just inside the
+   present radius in one DNN2 call; if one is admissible, its ray's entry
+   radius is the new answer (nearer pieces of a non-convex set).
+
+``search="halving"`` runs the same rays with plain halving (for tests and
+comparison). Every answer is checked by the base class like any other.
 
 The search runs in the (id, iq) plane at the measured vd (see
-:mod:`cisopt.projection.base` for why not the paper's 3-D sphere). The random
-directions come from ``seed``; one set is drawn per radius step and shared by
-the whole batch, so a batch and the same points one by one (from the same
-state) give the same result.
+:mod:`cisopt.projection.base` for why not the paper's 3-D sphere). The
+random directions come from ``seed``. A batch of at least :data:`VECTOR_MIN`
+points steps all its points in lockstep through batched DNN2 calls; its
+answers equal the one-at-a-time answers to the rounding of the batched
+matrix products (~1e-14 A).
 """
 
 from __future__ import annotations
@@ -52,13 +77,16 @@ VECTOR_MIN = 8
 
 
 class BisectionProjector(Projector):
-    """The paper's outer radius bisection with inner direction search.
+    """The paper's ray projection: radius search along directions from the tentative point.
 
     Args:
         region, limits, tau: See :class:`~cisopt.projection.base.Projector`.
-        n_directions: ``M``, random unit directions per radius.
-        max_iter: ``G_max``, radius bisection steps.
-        eps_r: ``eps_r``, radius tolerance (A).
+        n_directions: ``M``, random unit directions per radius (``paper``), or
+            the directions of the fan (``illinois``, ``halving``).
+        max_iter: ``G_max``, radius bisection steps (per ray for the ray searches).
+        eps_r: ``eps_r``, radius tolerance (A): the width of the final bracket.
+        search: ``"illinois"`` (default), ``"halving"`` or ``"paper"`` (module doc).
+        refine: Gradient rays of the ray searches (default 2; 0 for ``paper``).
         anchors: Initial anchor currents ``(k, 2)`` (default: the origin).
         max_anchors: Capacity of the anchor set.
         update_anchors: Add projected points to the anchors (Algorithm 2, line

@@ -20,10 +20,11 @@ retained end's value is halved when the same end is kept twice), with every
 trial point kept at least ``0.4 eps`` from both ends (so that once the
 estimate is good the next evaluation lands on the other side of the root and
 closes the bracket) and a bisection step when the bracket fails to halve in
-three evaluations. ``halving=True`` makes every step a bisection: the paper's
-radius halving, for reproduction and tests. :func:`roots` is the same method
-for many rays in lockstep (one batched network evaluation per step), equal to
-:func:`root` ray by ray up to the rounding of the batched matrix products.
+three evaluations (a bisection step counts as halving it). ``halving=True``
+makes every step a bisection: the paper's radius halving, for reproduction
+and tests. :func:`roots` is the same method for many rays in lockstep (one
+batched network evaluation per step), equal to :func:`root` ray by ray up to
+the rounding of the batched matrix products.
 """
 
 from __future__ import annotations
@@ -246,9 +247,8 @@ def root(f: Callable[[float], tuple[float, bool]], lo: float, hi: float, flo: fl
         lo, flo = entry, s
     w0 = hi - lo
     while hi - lo >= eps and n_it < max_iter:
-        r = _trial(lo, hi, flo, fhi, eps, halving or stall >= 3)
-        if stall >= 3:
-            stall, w0 = 0, hi - lo
+        bis = halving or stall >= 3 or not (math.isfinite(flo) and fhi > flo)
+        r = _trial(lo, hi, flo, fhi, eps, bis)
         s, ev = f(r)
         n_ev += ev
         n_it += 1
@@ -263,7 +263,9 @@ def root(f: Callable[[float], tuple[float, bool]], lo: float, hi: float, flo: fl
             kept = kept - 1 if kept < 0 else -1
             if kept <= -2:
                 fhi *= 0.5
-        if hi - lo > 0.5 * w0:
+        # a bisection step halves the bracket by construction (not tested in floats,
+        # where the halves of a width can round either way)
+        if not bis and hi - lo > 0.5 * w0:
             stall += 1
         else:
             stall, w0 = 0, hi - lo
@@ -303,9 +305,6 @@ def roots(f: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
             rf = la - fla * w / (fha - fla)
         d = np.minimum(0.4 * eps, 0.25 * w)
         r = np.where(bis, la + 0.5 * w, np.minimum(np.maximum(rf, la + d), ha - d))
-        reset = stall[act] >= 3
-        stall[act[reset]] = 0
-        w0[act[reset]] = w[reset]
         s, ev = f(act, r)
         n_ev[act] += ev
         n_it[act] += 1
@@ -318,7 +317,7 @@ def roots(f: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
         kept[dn] = np.where(kept[dn] < 0, kept[dn] - 1, -1)
         fhi[dn] = np.where(kept[dn] <= -2, 0.5 * fhi[dn], fhi[dn])
         wn = hi[act] - lo[act]
-        slow = wn > 0.5 * w0[act]
+        slow = ~bis & (wn > 0.5 * w0[act])
         stall[act] = np.where(slow, stall[act] + 1, 0)
         w0[act] = np.where(slow, w0[act], wn)
         act = act[(wn >= eps) & (n_it[act] < max_iter)]
