@@ -810,13 +810,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             progress=_Progress("methods"), multistart=args.multistart,
                             batch=args.batch)
     print(format_table(rows))
+    c_row = None
+    if "bisection" in args.methods and not args.no_c:
+        from cisopt.projection import bench_c_filter, format_c_row, make_projector
+
+        c_row = bench_c_filter(make_projector("bisection", region=region), n=args.n,
+                               seed=args.seed)
+        print("\n" + format_c_row(c_row))
     lim = OperatingLimits()
     print(f"\n{args.n} tentative actions over the action box, vd in [{lim.v_min:g}, "
           f"{lim.v_max:g}] V, seed "
           f"{args.seed}; the oracle on the first {min(args.n, args.oracle_n)}; "
           f"{time.perf_counter() - t0:.1f} s")
     if out is not None:
-        out.write_text(json.dumps(rows_to_dicts(rows), indent=2) + "\n")
+        doc = rows_to_dicts(rows)
+        if c_row is not None:
+            from dataclasses import asdict
+
+            doc.append({"method": "bisection (C filter)", **asdict(c_row)})
+        out.write_text(json.dumps(doc, indent=2) + "\n")
         write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
             "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
             "multistart": args.multistart, "batch": args.batch, "params": params.to_dict()}))
@@ -1261,6 +1273,60 @@ def _parser_train_agent(sub) -> None:
     p.set_defaults(func=_cmd_train_agent)
 
 
+def _cmd_export_c(args: argparse.Namespace) -> int:
+    from cisopt.projection import compile_c, export_c, find_c_compiler, make_projector
+
+    _check_model(args)
+    params = _params(args)
+    region = _load_region(args, params)
+    exp = export_c(make_projector(args.method, region=region, tau=args.tau), args.output,
+                   network=args.network)
+    print(f"wrote the C filter ({args.method}, region {region.sha256[:12]}, tau "
+          f"{_exp_tau(region, args.tau):g}) to {exp.out_dir}/: "
+          + ", ".join(p.name for p in exp.files))
+    if args.no_compile:
+        return 0
+    if find_c_compiler() is None:
+        print("no C compiler (cc, gcc or clang) on PATH: not built (run make in the directory "
+              "where one is)", file=sys.stderr)
+        return 0
+    harness = compile_c(exp)
+    print(f"built {harness} (reads 'P Q vd [soc]' lines, writes 'P Q status'; --bench N "
+          "times N passes)")
+    return 0
+
+
+def _exp_tau(region, tau: float | None) -> float:
+    """The threshold an exported filter uses: ``tau`` if given, else the region's."""
+    return region.tau if tau is None else float(tau)
+
+
+def _parser_export_c(sub) -> None:
+    from cisopt.projection import NETWORK_FORMS
+
+    p = sub.add_parser(
+        "export-c",
+        help="write the bisection safety filter as self-contained C (and build its harness)",
+        description="Write the bisection projector (DNN2 by CasADi code generation, the ray "
+        "searches, the final checks and the lattice fallback) as C99 with no dynamic "
+        "allocation: cis_filter.h/.c, cis_dnn2.c/.h, harness.c, Makefile, README.md and "
+        "manifest.json; then build the harness with the system C compiler where one is "
+        "found. Only bisection is exported (the qp's OSQP code generation is not done).",
+    )
+    p.add_argument("--method", choices=["bisection"], default="bisection",
+                   help="projector to export (default and only choice: bisection)")
+    p.add_argument("--output", required=True, help="output directory (created if missing)")
+    p.add_argument("--tau", type=_TAU, help="threshold of S_tau, in (0, 1) (default: the "
+                   "model's)")
+    p.add_argument("--network", choices=list(NETWORK_FORMS), default="mx",
+                   help="CasADi form of the generated network: mx (weights as constant "
+                   "arrays, small and quick to compile; default) or sx (unrolled scalar code)")
+    p.add_argument("--no-compile", action="store_true", help="write the files only")
+    _add_model_option(p)
+    _add_param_option(p)
+    p.set_defaults(func=_cmd_export_c)
+
+
 def _parser_bench(sub) -> None:
     from cisopt.projection import PROJECTORS
 
@@ -1288,6 +1354,9 @@ def _parser_bench(sub) -> None:
     b.add_argument("--batch", type=_int_in(1, MAX_BENCH_N), default=1024,
                    help="size of the batched calls: throughput and equality with the "
                    "one-at-a-time answers (default 1024)")
+    b.add_argument("--no-c", action="store_true",
+                   help="skip the exported C filter's figures (by default measured where a C "
+                   "compiler is found)")
     b.add_argument("--multistart", action="store_true",
                    help="add nlp and qp rows with a second start from the bisection answer")
     b.add_argument("--output", help="JSON file for the rows (a manifest is written beside it)")
@@ -1325,7 +1394,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for add in (_parser_compare, _parser_simulate, _parser_label, _parser_scan,
                 _parser_certify, _parser_train_region, _parser_region, _parser_project,
-                _parser_train_agent, _parser_bench):
+                _parser_train_agent, _parser_bench, _parser_export_c):
         add(sub)
     return parser
 

@@ -217,6 +217,54 @@ def test_bench_projection_small(tmp_path, capsys):
     assert (tmp_path / "bench.json.manifest.json").exists()
 
 
+def test_bench_projection_prints_the_yardstick_batch_and_c_rows(tmp_path, capsys):
+    from cisopt.projection import find_c_compiler
+
+    out = tmp_path / "bench.json"
+    assert main(["bench", "projection", "--n", "60", "--batch", "16", "--methods", "none",
+                 "bisection", "--output", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| bisection (paper search) | 60 |" in text
+    assert "One DNN2 evaluation (numpy, this machine, same run)" in text
+    assert "calls of 16 actions" in text
+    rows = {r["method"]: r for r in json.loads(out.read_text())}
+    assert rows["bisection"]["batch"] == 16
+    assert rows["bisection"]["batch_max_diff"] <= 1e-9
+    assert rows["bisection"]["batch_status_diff"] == 0
+    assert rows["bisection"]["latency_dnn2_evals"] > 0
+    if find_c_compiler() is None:
+        assert "no C compiler" in text
+    else:
+        c = rows["bisection (C filter)"]
+        assert c["status_diff"] == 0 and c["max_diff"] <= 1e-9 and c["us_per_action"] > 0
+
+
+def test_export_c_writes_and_builds(tmp_path, capsys):
+    import subprocess
+
+    from cisopt.projection import find_c_compiler
+
+    out = tmp_path / "cf"
+    assert main(["export-c", "--output", str(out), "--no-compile"]) == 0
+    for name in ("cis_filter.h", "cis_filter.c", "cis_dnn2.c", "harness.c", "Makefile",
+                 "README.md", "manifest.json"):
+        assert (out / name).exists(), name
+    assert not (out / "cis_harness").exists()
+    if find_c_compiler() is None:
+        return
+    assert main(["export-c", "--output", str(out)]) == 0
+    # one action the paper's Fig. 5 projects: (18, -8.7) A at 171.5 V
+    line = subprocess.run([str(out / "cis_harness")], input="3087 -1492.05 171.5\n",
+                          capture_output=True, text=True, check=True).stdout.split()
+    assert line[2] == "1"  # PROJECTED
+    from cisopt.projection import make_projector
+
+    py = make_projector("bisection").project([[3087.0, -1492.05]], 171.5)
+    assert np.allclose([float(line[0]), float(line[1])], py.action[0], rtol=0, atol=1e-7)
+    assert main(["export-c", "--output", str(out), "--method", "qp"]) == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
 def test_train_agent_smoke(tmp_path, capsys):
     out = tmp_path / "agent"
     assert main(["train-agent", "--projector", "bisection", "--steps", "150", "--seed", "1",

@@ -47,17 +47,45 @@ del _cls
 PROJECTORS.seal_builtins()
 
 from cisopt.projection.bench import (  # noqa: E402 - reads the registry filled above
+    PAPER_ROW,
     SLICE_CANDIDATES,
     SLICE_METHODS,
     BenchRow,
+    CFilterRow,
+    Dnn2Cost,
+    bench_c_filter,
     bench_projection,
+    dnn2_cost,
     exact_distances,
+    format_c_row,
     format_table,
     rows_to_dicts,
     slice_projections,
 )
+from cisopt.projection.export_c import (  # noqa: E402
+    NETWORK_FORMS,
+    CExport,
+    compile_c,
+    export_c,
+    find_c_compiler,
+    run_c,
+    time_c,
+)
 
 __all__ = [
+    "CExport",
+    "CFilterRow",
+    "Dnn2Cost",
+    "NETWORK_FORMS",
+    "PAPER_ROW",
+    "bench_c_filter",
+    "compile_c",
+    "dnn2_cost",
+    "export_c",
+    "find_c_compiler",
+    "format_c_row",
+    "run_c",
+    "time_c",
     "CHECK_TOL",
     "CURRENT_MARGIN",
     "EXACT_TOL",

@@ -30,9 +30,9 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "Dnn2Cost", "PAPER_ROW", "bench_projection", "dnn2_cost", "format_table",
-           "exact_distances", "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES",
-           "SLICE_METHODS"]
+__all__ = ["BenchRow", "CFilterRow", "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
+           "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
+           "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
 
 
 @dataclass(frozen=True)
@@ -241,6 +241,65 @@ def bench_projection(
         if progress is not None:
             progress(len(rows), len(projs))
     return rows
+
+
+@dataclass(frozen=True)
+class CFilterRow:
+    """The exported C filter (``cisopt export-c``) beside its Python projector, same actions."""
+
+    n: int
+    n_projected: int
+    us_per_action: float  #: mean over all actions (µs)
+    us_per_projected: float  #: mean over the actions the filter moved (µs)
+    dnn2_evals: float  #: ``us_per_projected`` in multiples of one DNN2 evaluation (Python)
+    max_diff: float  #: largest |C - Python| of the executed currents (A)
+    status_diff: int  #: actions whose status differs from the Python projector's
+
+
+def bench_c_filter(projector, n: int = 10_000, seed: int = 0, repeat: int = 20,
+                   out_dir=None) -> CFilterRow | None:
+    """Export ``projector`` to C, compile it and measure it on the benchmark's actions.
+
+    Returns None where no C compiler is found. The actions are those of
+    :func:`bench_projection` (same ``n`` and ``seed``); the Python answers come
+    from one call per action. ``out_dir``: where to write the C (default: a
+    temporary directory, removed afterwards).
+    """
+    import tempfile
+
+    from cisopt.projection.export_c import compile_c, export_c, find_c_compiler, run_c, time_c
+
+    if find_c_compiler() is None:
+        return None
+    lim = projector.limits
+    rng = np.random.default_rng(seed)
+    vd = rng.uniform(lim.v_min, lim.v_max, n)
+    actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
+    with tempfile.TemporaryDirectory() as tmp:
+        harness = compile_c(export_c(projector, out_dir or tmp))
+        c_act, c_st = run_c(harness, actions, vd)
+        moved = c_st != Status.UNCHANGED
+        t_all = time_c(harness, actions, vd, repeat=repeat) / 1e3
+        t_moved = (time_c(harness, actions[moved], vd[moved], repeat=repeat) / 1e3
+                   if moved.any() else float("nan"))
+    py = [projector.project(actions[j : j + 1], float(vd[j])) for j in range(n)]
+    py_act = np.concatenate([r.action for r in py])
+    py_st = np.concatenate([r.status for r in py])
+    cost = dnn2_cost(projector.region, seed=seed)
+    return CFilterRow(n=n, n_projected=int(moved.sum()), us_per_action=t_all,
+                      us_per_projected=t_moved, dnn2_evals=t_moved / cost.single_us,
+                      max_diff=float(np.max(np.abs(c_act - py_act) / vd[:, None])),
+                      status_diff=int((c_st != py_st).sum()))
+
+
+def format_c_row(row: CFilterRow | None, method: str = "bisection") -> str:
+    """One line on the C filter (or why there is none)."""
+    if row is None:
+        return f"C filter ({method}): no C compiler (cc, gcc or clang) on PATH; not measured"
+    return (f"C filter ({method}, `cisopt export-c`): {row.us_per_action:.2f} µs per action "
+            f"over all {row.n} actions, {row.us_per_projected:.2f} µs per projected action "
+            f"({row.n_projected}; {row.dnn2_evals:.2f} × one numpy DNN2 evaluation); equal to "
+            f"the Python projector to {row.max_diff:.1e} A, {row.status_diff} statuses differ")
 
 
 def _solver_failure(reason: str) -> bool:
