@@ -6,37 +6,76 @@ r"""`nlp`: the projection as a nonlinear program, CasADi + IPOPT.
     \mathrm{logit}\,\mathrm{DNN2}(v_d, i) \ge \mathrm{logit}\,\tau + \delta,\quad
     i_{d,lo} \le i_d \le i_{d,hi},\ |i_q| \le i_{q,max},\ i_d^2 + i_q^2 \le i_{max}^2
 
-DNN2 enters as a CasADi expression of its weights
-(:meth:`~cisopt.region.region.StabilityRegion.to_casadi`); exact derivatives
-come from CasADi's AD. The solver is built once, with ``vd`` and the
-tentative current as parameters; the box (which depends on vd and SOC) is
-passed as variable bounds at each call. Each solve is warm-started where
-the segment from the A_op-clipped tentative point to the origin crosses the
-DNN2 boundary (a feasible point close to the answer).
-A non-converged solve is reported (``ok = False``) and handled by the base
-class's fallback chain.
+DNN2 enters as a CasADi MX expression of its weights (dense matrix-vector
+products, the input standardization folded into the first layer); exact
+first and second derivatives come from CasADi's AD on that graph, a few
+dozen operations where the scalar SX expansion of the 64 x 64 layer has tens
+of thousands. The solver is built once, with ``vd`` and the tentative current
+as parameters; the box (which depends on vd and SOC) is passed as variable
+bounds at each call, intersected with DNN2's domain box.
+
+The problem is not convex (on the non-convex presets the unstable set bites
+into the stable one), and IPOPT is an expensive local solver (on the order of
+fifty DNN2 evaluations per call before its first iteration). So the search
+for the right basin is the shared one of
+:class:`~cisopt.projection.qp.NearestSearch` - the segment towards the origin
+and a polar set of candidates, each in one batched DNN2 call, local solves by
+the `qp` method's SQP (a few OSQP steps each) from the best candidates, a
+ring check for a nearer basin - and IPOPT then solves the NLP once, from the
+nearest local solution with its multiplier: a warm start close to the answer,
+so with a small initial barrier parameter, decreased monotonically (IPOPT's
+adaptive strategy costs more than it saves here), and IPOPT's warm-start
+initialization. Where IPOPT fails there, it is started again from the best
+admissible candidate; a point where that fails too is reported (``ok =
+False``, IPOPT's status as the reason) and handled by the base class's
+fallback chain.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from cisopt.projection.base import Bounds, PointSolution, PointwiseProjector
+from cisopt.projection.base import Bounds, PointSolution
+from cisopt.projection.qp import NearestSearch, QPProjector
 
 __all__ = ["NLPProjector"]
 
 
-class NLPProjector(PointwiseProjector):
+@dataclass
+class _LocalSolution(PointSolution):
+    """A local solution of the search with its DNN2-row multiplier (IPOPT's warm start)."""
+
+    lam: float = 0.0
+
+
+class NLPProjector(NearestSearch):
     """CasADi/IPOPT projection on the differentiable DNN2.
 
     Args:
         region, limits, tau: See :class:`~cisopt.projection.base.Projector`.
-        delta: Margin (logit units) demanded beyond ``logit tau``, so that the
-            final DNN2 check passes despite solver tolerances.
+        delta: Margin (logit units) demanded beyond ``logit tau`` (and
+            ``LOGIT_MARGIN``), so that the final DNN2 check passes despite
+            solver tolerances.
         max_iter: IPOPT iteration limit.
         tol: IPOPT tolerance.
+        mu_init: IPOPT's initial barrier parameter (small: IPOPT starts at a
+            local solution of the search).
+        multistart: Also solve from the bisection answer and keep the nearest
+            admissible candidate (needs the composed fallback).
+        global_step: The batched global first step
+            (:class:`~cisopt.projection.qp.NearestSearch`); False starts at the
+            segment point only.
+        n_rays, n_radii, n_segment, n_verify: Size of the global step's batches
+            and of the ring check (0: none).
+        max_sqp: SQP iterations of each local solve of the search.
+        ipopt_options: Further IPOPT options (without the ``ipopt.`` prefix),
+            e.g. ``{"hessian_approximation": "limited-memory"}``.
+
+    A result's ``iterations`` are IPOPT's; its ``evals`` count the search's
+    DNN2 evaluations (batched candidates one each) and IPOPT's.
 
     Example:
         >>> r = NLPProjector().project_currents([(171.5, 18.0, -8.7)])
@@ -47,14 +86,24 @@ class NLPProjector(PointwiseProjector):
     name = "nlp"
 
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
-                 multistart: bool = False, **kwargs) -> None:
+                 mu_init: float = 1e-6, multistart: bool = False, global_step: bool = True,
+                 n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
+                 n_segment: int = NearestSearch.n_segment, n_verify: int = 48,
+                 max_sqp: int = 30, ipopt_options: dict[str, Any] | None = None,
+                 **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._set_multistart(multistart)
-        self._options = (float(delta), int(max_iter), float(tol))
+        self._set_search(global_step, n_rays, n_radii, n_segment, n_verify)
+        self._options = (float(delta), int(max_iter), float(tol), float(mu_init),
+                         dict(ipopt_options or {}))
+        # the search's local solver: the qp method's SQP on the same target set
+        self._sqp = QPProjector(self.region, self.limits, tau=self.tau, delta=float(delta),
+                                max_sqp=max_sqp, global_step=False)
         self._solvers: dict[int, Any] = {}
         self._build()
 
     def _region_changed(self) -> None:
+        self._sqp.use_region(self.region)
         self._build()
 
     def _build(self) -> None:
@@ -65,15 +114,22 @@ class NLPProjector(PointwiseProjector):
             return
         import casadi as ca
 
-        delta, max_iter, tol = self._options
-        f = self.region.to_casadi()
-        x = ca.SX.sym("x", 2)
-        p = ca.SX.sym("p", 3)  # vd, iu_d, iu_q
+        delta, max_iter, tol, mu_init, extra = self._options
+        region = self.region
+        x = ca.MX.sym("x", 2)
+        p = ca.MX.sym("p", 3)  # vd, iu_d, iu_q
+        (W0, b0), *rest = region.weights
+        W0f = W0 / region.in_std
+        h = ca.tanh(ca.mtimes(ca.DM(W0f[:, 1:]), x) + ca.DM(W0f[:, 0]) * p[0]
+                    + ca.DM(b0 - W0f @ region.in_mean))
+        for W, b in rest[:-1]:
+            h = ca.tanh(ca.mtimes(ca.DM(W), h) + ca.DM(b))
+        W, b = rest[-1]
+        logit = ca.mtimes(ca.DM(W), h) + ca.DM(b)
         obj = ca.sumsqr(x - p[1:3])
         # the target set: DNN2 logit >= logit tau + LOGIT_MARGIN (+ delta), inside the disc
         # by CURRENT_MARGIN
-        g = ca.vertcat(f(ca.vertcat(p[0], x)) - self.logit_tau - self.logit_margin,
-                       ca.sumsqr(x))
+        g = ca.vertcat(logit - self.logit_tau - self.logit_margin, ca.sumsqr(x))
         opts = {
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
@@ -81,23 +137,64 @@ class NLPProjector(PointwiseProjector):
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
             "ipopt.acceptable_iter": 0,
-            "ipopt.mu_strategy": "adaptive",
+            # the start is a local solution: a small barrier parameter, decreased
+            # monotonically, and the start's multipliers
+            "ipopt.mu_strategy": "monotone",
+            "ipopt.mu_init": float(mu_init),
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-8,
+            "ipopt.warm_start_slack_bound_push": 1e-8,
+            "ipopt.warm_start_mult_bound_push": 1e-8,
+            "ipopt.nlp_scaling_method": "none",
             # IPOPT's tolerances agree with the final check (CHECK_TOL): variable bounds
             # are not relaxed, the constraints are met to far below it
             "ipopt.bound_relax_factor": 0.0,
             "ipopt.constr_viol_tol": 1e-10,
+            # the parameters' multipliers are not used
+            "calc_lam_p": False,
         }
+        opts.update({f"ipopt.{k}": v for k, v in extra.items()})
         self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
                                  opts)
         self._solvers[id(self.region)] = (self.region, self._solver)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])
 
+    def _local(self, u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
+        sol = self._sqp._solve_point(u, x0, bk)
+        # (the reported iterations are IPOPT's; the search's are the qp method's)
+        return _LocalSolution(sol.i, sol.ok, sol.evals, 0, sol.reason,
+                              self._sqp.last_multipliers[0])
+
+    def _finish(self, u: np.ndarray, win: PointSolution | None, start: np.ndarray,
+                bk: Bounds, failure: str) -> PointSolution:
+        """IPOPT from the search's answer (warm), else, or where that fails, from ``start``."""
+        if win is not None:
+            sol = self._ipopt(u, win.i, getattr(win, "lam", 0.0), bk)
+            if sol.ok:
+                return sol
+            again = self._ipopt(u, start, 0.0, bk)
+            again.evals += sol.evals
+            again.iterations += sol.iterations
+            if not again.ok:
+                again.i, again.reason = sol.i, sol.reason
+            return again
+        return self._ipopt(u, start, 0.0, bk)
+
     def _solve_point(self, i_u: np.ndarray, x0: np.ndarray, bk: Bounds) -> PointSolution:
-        lbx = [bk.id_lo[0], -bk.iq_max[0]]
-        ubx = [bk.id_hi[0], bk.iq_max[0]]
-        sol = self._solver(x0=x0, p=[bk.vd[0], *i_u], lbx=lbx, ubx=ubx,
-                           lbg=self._lbg, ubg=self._ubg)
+        local = self._local(i_u, x0, bk)
+        out = self._finish(i_u, local if local.ok else None, x0, bk, local.reason)
+        out.evals += local.evals
+        out.iterations += local.iterations
+        return out
+
+    def _ipopt(self, i_u: np.ndarray, x0: np.ndarray, lam: float, bk: Bounds) -> PointSolution:
+        """One IPOPT solve from ``x0`` with the DNN2-row multiplier ``lam``."""
+        vd = float(bk.vd[0])
+        lo0, lo1, hi0, hi1, _ = self._lean(vd).box(bk)
+        sol = self._solver(x0=x0, p=[vd, float(i_u[0]), float(i_u[1])], lbx=[lo0, lo1],
+                           ubx=[hi0, hi1], lbg=self._lbg, ubg=self._ubg,
+                           lam_g0=[-lam, 0.0], lam_x0=[0.0, 0.0])
         st = self._solver.stats()
         evals = int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
         x = np.asarray(sol["x"], dtype=float).ravel()
