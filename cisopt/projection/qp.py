@@ -80,15 +80,11 @@ import scipy.sparse as sp
 
 from cisopt.errors import InvalidParameterError
 from cisopt.projection.base import Bounds, HookResult, PointSolution, PointwiseProjector
+from cisopt.projection.rays import FEAS_TOL, nearest_in_bounds
 from cisopt.region import StabilityRegion
 
 __all__ = ["QPProjector", "NearestSearch", "LeanDNN2"]
 
-#: A lean evaluation counts a point as DNN2-admissible from this margin on
-#: (logit units): the lean arithmetic differs from
-#: :meth:`~cisopt.region.StabilityRegion.margin` in the last bits, and the
-#: final check of every output uses the latter.
-FEAS_TOL = 1e-10
 #: OSQP's infinity.
 _INF = 1e30
 
@@ -117,15 +113,14 @@ class LeanDNN2:
                 f"the qp and nlp projectors need a tanh DNN2; got activation "
                 f"{region.activation!r}")
         self._src = self._sources(region, offset)
-        (W0, b0), *rest = region.weights
-        W0f = W0 / region.in_std
-        self._a = np.ascontiguousarray(W0f[:, 1:].T)  # (2, H): currents -> first layer
-        self._a_rows = np.ascontiguousarray(W0f[:, 1:])  # (H, 2): its Jacobian
-        self._v = W0f[:, 0].copy()
-        self._c = b0 - W0f @ region.in_mean
-        self._hidden = [(np.ascontiguousarray(W.T), b, W) for W, b in rest[:-1]]
-        W, b = rest[-1] if rest else (W0, b0)
-        self._w = W[0].copy()
+        (W0T, b0), *rest = region.folded_layers()  # the one folding (W0T: (3, H))
+        self._a = np.ascontiguousarray(W0T[1:])  # (2, H): currents -> first layer
+        self._a_rows = np.ascontiguousarray(W0T[1:].T)  # (H, 2): its Jacobian
+        self._v = W0T[0].copy()
+        self._c = b0
+        self._hidden = [(WT, b, np.ascontiguousarray(WT.T)) for WT, b in rest[:-1]]
+        WT, b = rest[-1] if rest else (W0T, b0)
+        self._w = np.ascontiguousarray(WT[:, 0])
         self._wm2 = -2.0 * self._w
         self._b = float(b[0]) - float(offset)
         # float32 copies for the batched screening of candidate points (:meth:`screen`)
@@ -238,30 +233,11 @@ def _clip(x0: float, x1: float, box: tuple) -> tuple[float, float]:
 def _project_box_disc(u0: float, u1: float, box: tuple) -> tuple[float, float]:
     """The Euclidean projection onto the box intersected with the disc (closed form).
 
-    The box's projection if it lies in the disc, the disc's if it lies in the
-    box; otherwise both are active and the projection is the nearest point
-    where the circle crosses an edge of the box.
+    ``box`` as :meth:`LeanDNN2.box` orders it, ``(id_lo, iq_lo, id_hi, iq_hi, i_max)``;
+    the projection itself is :func:`~cisopt.projection.rays.nearest_in_bounds`.
     """
     lo0, lo1, hi0, hi1, r = box
-    c0, c1 = min(max(u0, lo0), hi0), min(max(u1, lo1), hi1)
-    if c0 * c0 + c1 * c1 <= r * r:
-        return c0, c1
-    nrm = math.hypot(u0, u1)
-    d0, d1 = u0 * (r / nrm), u1 * (r / nrm)
-    if lo0 <= d0 <= hi0 and lo1 <= d1 <= hi1:
-        return d0, d1
-    best, best_d = None, math.inf
-    for axis, edge in ((0, lo0), (0, hi0), (1, lo1), (1, hi1)):
-        if abs(edge) > r:
-            continue
-        other = math.sqrt(r * r - edge * edge)
-        for o in (-other, other):
-            p0, p1 = (edge, o) if axis == 0 else (o, edge)
-            if lo0 <= p0 <= hi0 and lo1 <= p1 <= hi1:
-                dist = (p0 - u0) ** 2 + (p1 - u1) ** 2
-                if dist < best_d:
-                    best, best_d = (p0, p1), dist
-    return best if best is not None else _clip(u0, u1, box)
+    return nearest_in_bounds(u0, u1, (lo0, hi0, lo1, hi1), r)
 
 
 class NearestSearch(PointwiseProjector):

@@ -56,16 +56,15 @@ class RayNet:
     """
 
     def __init__(self, region, offset: float) -> None:
-        W0, b0 = region.weights[0]
-        W0f = W0 / region.in_std
-        self.w_vd = np.ascontiguousarray(W0f[:, 0])
-        self.w_id = np.ascontiguousarray(W0f[:, 1])
-        self.w_iq = np.ascontiguousarray(W0f[:, 2])
-        self.W_i = np.ascontiguousarray(W0f[:, 1:3].T)  # (2, H)
-        self.b0 = b0 - W0f @ region.in_mean
-        self.hidden = [(np.ascontiguousarray(W.T), b) for W, b in region.weights[1:-1]]
-        W, b = region.weights[-1]
-        self.w_out = np.ascontiguousarray(W[0])
+        (W0T, b0), *rest = region.folded_layers()  # W0T: (3, H)
+        self.w_vd = np.ascontiguousarray(W0T[0])
+        self.w_id = np.ascontiguousarray(W0T[1])
+        self.w_iq = np.ascontiguousarray(W0T[2])
+        self.W_i = np.ascontiguousarray(W0T[1:3])  # (2, H)
+        self.b0 = b0
+        self.hidden = rest[:-1]
+        WT, b = rest[-1]
+        self.w_out = np.ascontiguousarray(WT[:, 0])
         self.b_out = float(b[0]) - float(offset)
         dom = np.asarray(region.domain, dtype=float)
         self.vd_lo, self.vd_hi = float(dom[0, 0]), float(dom[0, 1])

@@ -276,7 +276,7 @@ class StabilityRegion:
     ) -> tuple[np.ndarray, list[np.ndarray]]:
         o = as_operating_points(ops) if validate else ops
         act, _ = _ACT[self.activation]
-        layers = self._folded()
+        layers = self.folded_layers()
         hs = []
         h = o
         for WT, b in layers[:-1]:
@@ -285,13 +285,17 @@ class StabilityRegion:
         WT, b = layers[-1]
         return (h @ WT + b)[:, 0], hs
 
-    def _folded(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The layers as :meth:`_forward` uses them: ``[(W.T, b), ...]``, contiguous.
+    def folded_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The affine layers with the input standardization folded in: ``[(W.T, b), ...]``.
 
-        The input standardization is folded into the first layer
-        (``W0 / in_std`` and ``b0 - (W0 / in_std) in_mean``), which saves two
-        array operations per evaluation. Built once per set of arrays (the
-        arrays of a region are not modified in place).
+        ``W0 / in_std`` and ``b0 - (W0 / in_std) in_mean`` for the first layer
+        (so ``logit(o) = ... act(o @ W0f.T + b0f) ...`` on raw (vd, id, iq)),
+        the others as stored; transposed and contiguous. The one folding of
+        the package: :meth:`logit` and the projectors' lean evaluations
+        (:class:`~cisopt.projection.rays.RayNet`, the qp's
+        :class:`~cisopt.projection.qp.LeanDNN2`) use it. Built once per set of
+        arrays (a region's arrays are not modified in place; reassigning
+        ``weights``, ``in_mean`` or ``in_std`` rebuilds it).
         """
         key = (id(self.weights), id(self.in_mean), id(self.in_std))
         cached = self.__dict__.get("_folded_cache")
