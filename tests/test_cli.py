@@ -225,7 +225,7 @@ def test_bench_projection_prints_the_yardstick_batch_and_c_rows(tmp_path, capsys
                  "bisection", "--output", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| bisection (paper search) | 60 |" in text
-    assert "One DNN2 evaluation (numpy, this machine, same run)" in text
+    assert "One DNN2 evaluation (numpy, this machine, measured before each row)" in text
     assert "calls of 16 actions" in text
     rows = {r["method"]: r for r in json.loads(out.read_text())}
     assert rows["bisection"]["batch"] == 16

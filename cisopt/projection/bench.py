@@ -171,9 +171,10 @@ def bench_projection(
     actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
     ref_proj = make_projector("bisection", region=any_p.region)
     d_ref = exact_distances(any_p.region, actions, vd, ref_proj)
-    cost = dnn2_cost(any_p.region, batch=batch, seed=seed)
     rows = []
     for m, p in projs.items():
+        # the yardstick beside each row (the machine's speed drifts within a run)
+        cost = dnn2_cost(any_p.region, batch=batch, seed=seed)
         k = min(n, oracle_n) if m == "oracle" else n
         a, v = actions[:k], vd[:k]
         if hasattr(p, "reset"):
@@ -334,9 +335,12 @@ def format_table(rows: list[BenchRow]) -> str:
     if rows and not np.isnan(rows[0].dnn2_single_us):
         r = rows[0]
         lines.append("")
-        lines.append(f"One DNN2 evaluation (numpy, this machine, same run): {r.dnn2_single_us:.1f} "
-                     f"µs for one point; {r.dnn2_batched_us_per_point:.2f} µs per point in calls "
-                     f"of {r.batch}. Batched figures: calls of {r.batch} actions.")
+        single = [x.dnn2_single_us for x in rows]
+        per_pt = [x.dnn2_batched_us_per_point for x in rows]
+        lines.append(f"One DNN2 evaluation (numpy, this machine, measured before each row): "
+                     f"{min(single):.1f}–{max(single):.1f} µs for one point; "
+                     f"{min(per_pt):.2f}–{max(per_pt):.2f} µs per point in calls of {r.batch}. "
+                     f"Batched figures: calls of {r.batch} actions.")
     return "\n".join(lines)
 
 
