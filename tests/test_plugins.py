@@ -236,7 +236,7 @@ def test_plugins_reach_every_cli_verb(plugin_site, tmp_path):
                "--iq=-8.7", tmp=tmp_path)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("radial: (18, -8.7) A ->") and "projected" in out.stdout
-    bench = _cli(plugin_site, "bench", "projection", "--methods", "radial", "bisection",
+    bench = _cli(plugin_site, "bench", "projection", "--no-c", "--methods", "radial", "bisection",
                  "--n", "30", "--oracle-n", "1", tmp=tmp_path)
     assert bench.returncode == 0, bench.stderr
     assert "| radial |" in bench.stdout
