@@ -526,6 +526,8 @@ class Projector(ABC):
             zero = np.zeros(n, dtype=int)
             return act / v[:, None], status, zero, zero, [""] * n, act
         exact = self.bounds(v, s)
+        if n == 1:
+            return self._in_range_one(a, i_u, exact)
         i = i_u.copy()
         status = np.full(n, Status.UNCHANGED, dtype=np.int8)
         evals = np.zeros(n, dtype=int)
@@ -584,6 +586,56 @@ class Projector(ABC):
                 reasons[k] += "; no admissible fallback found, zero power executed"
         return i, status, evals, iters, reasons, None
 
+    def _in_range_one(self, a: np.ndarray, i_u: np.ndarray, exact: Bounds) -> tuple:
+        """:meth:`_project_in_range` of one action: the same steps, without array bookkeeping.
+
+        (Every array operation costs a microsecond or two here: this path takes
+        a third of the batch path's overhead for the control loop's case.)
+        """
+        one = np.zeros(1, dtype=int)
+        evals = np.zeros(1, dtype=int)
+        try:
+            raw_ok = bool(self._raw_admissible(i_u, exact, evals)[0])
+        except Exception as exc:  # the region or the model itself failed: nothing is checked
+            why = f"admissibility check failed ({type(exc).__name__}: {exc}); zero power executed"
+            return (np.zeros((1, 2)), np.array([Status.INFEASIBLE], dtype=np.int8), evals,
+                    one, [why], None)
+        if raw_ok:
+            return i_u.copy(), np.zeros(1, dtype=np.int8), evals, one, [""], a
+        b = exact.shrunk(self.current_margin)
+        fb = False
+        try:
+            hook = self._project(i_u, b)
+            out = np.array(hook.i, dtype=float).reshape(1, 2)
+            ok = bool(np.asarray(hook.ok)[0])
+            evals += int(np.asarray(hook.evals)[0])
+            iters = np.array([int(np.asarray(hook.iterations)[0])])
+            why = hook.reason[0] if hook.reason else ""
+            fb = hook.fallback is not None and bool(np.asarray(hook.fallback)[0])
+        except Exception as exc:  # a solver raised: the point falls back
+            out, ok, iters = i_u.copy(), False, one
+            why = f"{self.name}: {type(exc).__name__}: {exc}"
+        x0, x1 = out[0].tolist()
+        good = ok and math.isfinite(x0) and math.isfinite(x1)
+        if good:
+            ev = np.zeros(1, dtype=int)
+            try:
+                good = bool(self._in_target(out, b, ev)[0])
+            except Exception as exc:
+                good, why = False, f"final check raised {type(exc).__name__}: {exc}"
+            evals += ev
+        if good:
+            st = Status.FALLBACK if fb else Status.PROJECTED
+            return out, np.array([st], dtype=np.int8), evals, iters, [why], None
+        if not why:
+            why = "output failed the final admissibility check"
+        ik, st, ek, extra = self._fallback(i_u[0], b)
+        why += extra
+        if st is Status.INFEASIBLE:
+            why += "; no admissible fallback found, zero power executed"
+        return (np.asarray(ik, dtype=float).reshape(1, 2), np.array([st], dtype=np.int8),
+                evals + ek, iters, [why], None)
+
     def project_currents(self, ops: object, soc: object | None = None) -> ProjectionResult:
         """Project tentative operating points ``(n, 3)`` = (vd, id, iq)."""
         o = np.asarray(ops, dtype=float)
@@ -612,6 +664,12 @@ class Projector(ABC):
         inside = b.contains(i, tol)
         if self.guarantee is Guarantee.LIMITS:
             return inside
+        if inside.shape == (1,):  # one point: no index bookkeeping
+            if not inside[0]:
+                return inside
+            if evals is not None:
+                evals[0] += 1
+            return np.asarray(stable(b.vd, i), dtype=bool)
         ok = inside.copy()
         if inside.any():
             sel = np.flatnonzero(inside)
