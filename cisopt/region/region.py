@@ -263,12 +263,17 @@ class StabilityRegion:
         cached = self.__dict__.get("_box")
         if cached is None or cached[0] is not self.domain:  # domain reassigned: rebuild
             box = np.asarray(self.domain, dtype=np.float64)
-            cached = self.__dict__["_box"] = (self.domain, box[:, 0].copy(), box[:, 1].copy())
-        _, lo, hi = cached
+            cached = self.__dict__["_box"] = (self.domain, box[:, 0].copy(), box[:, 1].copy(),
+                                              box.tolist())
+        _, lo, hi, pairs = cached
         if o.shape == (1, 3):  # one point: Python floats
-            x = o[0].tolist()
-            return np.array([all(lo[k] <= x[k] <= hi[k] for k in range(3))])
+            return np.array([self._inside_one(o[0].tolist(), pairs)])
         return ((o >= lo) & (o <= hi)).all(axis=1)
+
+    @staticmethod
+    def _inside_one(x: list[float], pairs: list[list[float]]) -> bool:
+        return (pairs[0][0] <= x[0] <= pairs[0][1] and pairs[1][0] <= x[1] <= pairs[1][1]
+                and pairs[2][0] <= x[2] <= pairs[2][1])
 
     # ------------------------------------------------------------ numpy
     def _forward(
@@ -360,6 +365,14 @@ class StabilityRegion:
         """
         lt = self.logit_tau if tau is None else logit_of(float(tau))
         o = as_operating_points(ops) if validate else np.asarray(ops, dtype=np.float64)
+        if o.shape == (1, 3) and not extrapolate:  # one point (the control loop's case)
+            cached = self.__dict__.get("_box")
+            if cached is None or cached[0] is not self.domain:
+                self._inside(o)  # builds the domain cache
+                cached = self.__dict__["_box"]
+            if not self._inside_one(o[0].tolist(), cached[3]):
+                return np.array([-np.inf])
+            return self._forward(o, validate=False)[0] - lt
         z = self._forward(o, validate=False)[0] - lt
         if extrapolate:
             return z
