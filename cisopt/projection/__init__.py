@@ -59,6 +59,7 @@ from cisopt.projection.bench import (  # noqa: E402 - reads the registry filled 
     exact_distances,
     format_c_row,
     format_table,
+    is_solver_failure,
     rows_to_dicts,
     slice_projections,
 )
@@ -84,6 +85,7 @@ __all__ = [
     "export_c",
     "find_c_compiler",
     "format_c_row",
+    "is_solver_failure",
     "run_c",
     "time_c",
     "CHECK_TOL",

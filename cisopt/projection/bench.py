@@ -32,6 +32,7 @@ from cisopt.region import StabilityRegion
 
 __all__ = ["BenchRow", "CFilterRow", "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
            "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
+           "is_solver_failure",
            "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
 
 
@@ -237,7 +238,7 @@ def bench_projection(
             dnn2_single_us=cost.single_us,
             dnn2_batched_us_per_point=cost.batched_us_per_point,
             solver_fallbacks=sum(1 for st, why in zip(status, reasons, strict=True)
-                                 if st == Status.FALLBACK and _solver_failure(why)),
+                                 if st == Status.FALLBACK and is_solver_failure(why)),
         ))
         if progress is not None:
             progress(len(rows), len(projs))
@@ -303,7 +304,7 @@ def format_c_row(row: CFilterRow | None, method: str = "bisection") -> str:
             f"the Python projector to {row.max_diff:.1e} A, {row.status_diff} statuses differ")
 
 
-def _solver_failure(reason: str) -> bool:
+def is_solver_failure(reason: str) -> bool:
     """Whether a fallback's reason names a solver failure (IPOPT, OSQP, a raised solver)."""
     return any(w in reason for w in ("IPOPT", "OSQP", "raised", "Error"))
 
