@@ -342,10 +342,7 @@ class BisectionProjector(Projector):
             B = d0 * net.w_id + d1 * net.w_iq
             t_in, t_out = interval(u0, u1, d0, d1, box, R)
 
-            def f(t, B=B, t_in=t_in, t_out=t_out):
-                if t_in <= t <= t_out:
-                    return net.value(a, B, t), 1
-                return outside_score(t, t_in, t_out), 0
+            f = _score_one(net, a, B, t_in, t_out)
 
             if step > 0:  # the normal ray must be admissible at the present radius
                 f_hi, ev = f(r)
@@ -387,10 +384,7 @@ class BisectionProjector(Projector):
             B = d0 * net.w_id + d1 * net.w_iq
             t_in, t_out = interval(u0, u1, d0, d1, box, R)
 
-            def f(t, B=B, t_in=t_in, t_out=t_out):
-                if t_in <= t <= t_out:
-                    return net.value(a, B, t), 1
-                return outside_score(t, t_in, t_out), 0
+            f = _score_one(net, a, B, t_in, t_out)
 
             f_lo = mu if inside_u else outside_score(0.0, t_in, t_out)
             r2, _, ev, it = root(f, 0.0, rho, f_lo, float(f_rho[0]), eps=eps,
@@ -492,13 +486,7 @@ class BisectionProjector(Projector):
             t_in, t_out = intervals(u[live], d[live], bx[live], R)
             Al = Au[live]
 
-            def f(idx, t, B=B, t_in=t_in, t_out=t_out, Al=Al):
-                ti, to = t_in[idx], t_out[idx]
-                inside = (ti <= t) & (t <= to)
-                s = KAPPA * np.minimum(t - ti, to - t)
-                if inside.any():
-                    s[inside] = net.values(Al[idx[inside]], B[idx[inside]], t[inside])
-                return s, inside.astype(int)
+            f = _scores_many(net, Al, B, t_in, t_out)
 
             if step > 0:
                 fh, ev = f(np.arange(live.size), r[live])
@@ -509,13 +497,7 @@ class BisectionProjector(Projector):
                 if live.size == 0:
                     break
 
-                def f(idx, t, B=B, t_in=t_in, t_out=t_out, Al=Al):  # noqa: F811
-                    ti, to = t_in[idx], t_out[idx]
-                    inside = (ti <= t) & (t <= to)
-                    s = KAPPA * np.minimum(t - ti, to - t)
-                    if inside.any():
-                        s[inside] = net.values(Al[idx[inside]], B[idx[inside]], t[inside])
-                    return s, inside.astype(int)
+                f = _scores_many(net, Al, B, t_in, t_out)
 
             f_lo = np.where(ins[live], mu_t[live], KAPPA * np.minimum(-t_in, t_out))
             r2, moved, ev, it = roots(f, np.zeros(live.size), r[live], f_lo, f_hi[live],
@@ -556,13 +538,7 @@ class BisectionProjector(Projector):
             t_in, t_out = intervals(u[live], fd, bx[live], R)
             Al = Au[live]
 
-            def f(idx, t, B=B, t_in=t_in, t_out=t_out, Al=Al):  # noqa: F811
-                ti, to = t_in[idx], t_out[idx]
-                inside = (ti <= t) & (t <= to)
-                s = KAPPA * np.minimum(t - ti, to - t)
-                if inside.any():
-                    s[inside] = net.values(Al[idx[inside]], B[idx[inside]], t[inside])
-                return s, inside.astype(int)
+            f = _scores_many(net, Al, B, t_in, t_out)
 
             f_lo = np.where(ins[live], mu_t[live], KAPPA * np.minimum(-t_in, t_out))
             r2, _, ev, it = roots(f, np.zeros(live.size), rho, f_lo, f_rho, eps=eps,
@@ -574,3 +550,30 @@ class BisectionProjector(Projector):
         out[todo] = x
         return out, ok, evals, iters
 
+
+def _scores_many(net: RayNet, A: np.ndarray, B: np.ndarray, t_in: np.ndarray,
+                 t_out: np.ndarray):
+    """The score of rays ``(A, B)`` with bounds intervals ``[t_in, t_out]``, for :func:`roots`.
+
+    ``f(idx, t)``: the margin where ray ``idx`` is inside its interval at ``t``
+    (one batched network call), ``KAPPA`` times minus the distance outside.
+    """
+    def f(idx: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ti, to = t_in[idx], t_out[idx]
+        inside = (ti <= t) & (t <= to)
+        s = KAPPA * np.minimum(t - ti, to - t)
+        if inside.any():
+            s[inside] = net.values(A[idx[inside]], B[idx[inside]], t[inside])
+        return s, inside.astype(int)
+
+    return f
+
+
+def _score_one(net: RayNet, a: np.ndarray, B: np.ndarray, t_in: float, t_out: float):
+    """:func:`_scores_many` of one ray, with Python floats, for :func:`root`."""
+    def f(t: float) -> tuple[float, int]:
+        if t_in <= t <= t_out:
+            return net.value(a, B, t), 1
+        return outside_score(t, t_in, t_out), 0
+
+    return f

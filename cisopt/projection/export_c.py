@@ -184,11 +184,7 @@ def _network_functions(region: Any, network: str):
         z = ref(o)
     else:  # the recipe of to_casadi as an MX graph: the weights stay constant arrays
         o = ca.MX.sym("o", 3)
-        h = (o - ca.DM(region.in_mean)) / ca.DM(region.in_std)
-        for W, b in region.weights[:-1]:
-            h = ca.tanh(ca.mtimes(ca.DM(W), h) + ca.DM(b))
-        W, b = region.weights[-1]
-        z = ca.mtimes(ca.DM(W), h) + ca.DM(b)
+        z = region.casadi_logit(o)
     g = ca.gradient(z, o)
     f_logit = ca.Function(f"{_NET}_logit", [o], [z], ["o"], ["logit"])
     f_grad = ca.Function(f"{_NET}_grad", [o], [z, g], ["o"], ["logit", "grad"])

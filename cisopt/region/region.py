@@ -424,12 +424,21 @@ class StabilityRegion:
         except ImportError as exc:  # pragma: no cover
             raise CisoptError("the CasADi export needs casadi: pip install casadi") from exc
         o = ca.SX.sym("o", 3)
+        return ca.Function("dnn2_logit", [o], [self.casadi_logit(o)], ["o"], ["logit"])
+
+    def casadi_logit(self, o):
+        """The logit as a CasADi expression of a symbolic 3-vector ``o`` (``SX`` or ``MX``).
+
+        The recipe of :meth:`to_casadi` (which uses it on ``SX``); on ``MX`` the
+        weights stay constant matrices (what ``cisopt export-c`` generates).
+        """
+        import casadi as ca
+
         h = (o - ca.DM(self.in_mean)) / ca.DM(self.in_std)
         for W, b in self.weights[:-1]:
             h = ca.tanh(ca.mtimes(ca.DM(W), h) + ca.DM(b))
         W, b = self.weights[-1]
-        z = ca.mtimes(ca.DM(W), h) + ca.DM(b)
-        return ca.Function("dnn2_logit", [o], [z], ["o"], ["logit"])
+        return ca.mtimes(ca.DM(W), h) + ca.DM(b)
 
     # ------------------------------------------------------ persistence
     def _content(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
