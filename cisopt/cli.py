@@ -871,25 +871,52 @@ _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--see
 def _cmd_train_agent(args: argparse.Namespace) -> int:
     output_dir("--output", args.output)
     _check_model(args)
-    from cisopt.agents import AgentConfig, train_agent
+    from cisopt.agents import AgentConfig, train_agent, train_seeds
+    from cisopt.validate import parse_seeds
 
+    seeds = parse_seeds("--seeds", args.seeds) if args.seeds is not None else None
+    if seeds is not None and args.seed is not None:
+        raise InvalidParameterError("--seed and --seeds: give one (--seeds 0-4 trains five "
+                                    "runs, --seed 3 one)")
     with _as_options(_AGENT_OPTIONS):
-        cfg = AgentConfig(projector=args.projector, steps=args.steps, seed=args.seed,
+        cfg = AgentConfig(projector=args.projector, steps=args.steps,
+                          seed=args.seed if args.seed is not None else 0,
                           p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
                           learning_rate=args.learning_rate,
                           region_penalty=args.region_penalty, system=args.system,
                           region=args.model, scenario=args.scenario,
                           knowledge=args.knowledge)
     t0 = time.perf_counter()
+    if seeds is not None:
+        from cisopt.parallel import check_backend
+
+        check_backend(args.backend)
+        res = train_seeds(cfg, seeds, args.output, backend=args.backend,
+                          n_jobs=-1 if args.jobs is None else args.jobs,
+                          address=args.address, progress=_Progress("seeds"))
+        print("| seed | episodes | train (s) | truly unstable steps | collapses | "
+              "last-10 return | last-10 max abs df (Hz) |")
+        print("|---|---|---|---|---|---|---|")
+        for r in res:
+            print(f"| {r['seed']} | {r['episodes']} | {r['train_seconds']:.0f} | "
+                  f"{r['truly_unstable_steps']} | {r['collapses']} | "
+                  f"{r['last10_return']:.3f} | {r['last10_max_abs_df']:.3f} |")
+        print(f"wrote {len(res)} runs to {args.output}/seed-<k>/ (policy.npz: what compare "
+              f"loads; model.zip, training_log.csv, manifest.json) in "
+              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        return 0
     _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
     if last:
         print(f"{len(rows)} episodes; last {len(last)}: return "
               f"{np.mean([r['return'] for r in last]):.3f}, max |df| "
               f"{np.mean([r['max_abs_df'] for r in last]):.3f} Hz, mean |df| "
-              f"{np.mean([r['mean_abs_df'] for r in last]):.3f} Hz")
-    print(f"wrote {args.output}/model.zip, training_log.csv, manifest.json in "
-          f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+              f"{np.mean([r['mean_abs_df'] for r in last]):.3f} Hz; truly unstable steps "
+              f"{sum(r['truly_unstable_steps'] for r in rows)}, collapses "
+              f"{sum(r['collapses'] for r in rows)}")
+    print(f"wrote {args.output}/policy.npz (the actor: what compare loads), model.zip, "
+          f"training_log.csv, manifest.json in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
     return 0
 
 
@@ -1248,8 +1275,11 @@ def _parser_train_agent(sub) -> None:
                    "limits: the paper's Case 1; none: unfiltered)")
     p.add_argument("--steps", type=_INT, default=20_000,
                    help="environment steps (default 20000; the shipped agents: 40000)")
-    p.add_argument("--seed", type=_INT, default=0,
+    p.add_argument("--seed", type=_INT, default=None,
                    help="seed of the environment, the networks and the noise (default 0)")
+    p.add_argument("--seeds", default=None, metavar="SEEDS",
+                   help="train one run per seed, in parallel, into OUTPUT/seed-<k>/ (e.g. "
+                   "0-4 or 0,2,7; the shipped agents: 0-4); see --backend, --jobs")
     p.add_argument("--output", default="agent", help="output folder (default ./agent)")
     p.add_argument("--p-only", action="store_true", help="act on P only (Q = 0)")
     p.add_argument("--gamma", type=_REAL, default=0.99, help="discount (Table II: 0.99)")
@@ -1270,6 +1300,7 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--region-penalty", type=_REAL, default=0.0,
                    help="weight of the region-aware actor-loss term (default 0: the paper's "
                    "loss; the shipped agents: 1)")
+    _add_backend_options(p, default="joblib", jobs_default=None)
     p.set_defaults(func=_cmd_train_agent)
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "float_range_text",
     "parse_float",
     "parse_int",
+    "parse_seeds",
     "finite_in_range",
     "integer_in_range",
     "boolean",
@@ -48,6 +49,7 @@ _DECIMAL = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 # range check can refuse them by name ("must be a finite number; got nan").
 _NONFINITE = re.compile(r"[+-]?(?:inf|infinity|nan)", re.IGNORECASE)
 _INTEGER = re.compile(r"[+-]?\d+")
+_SEED_PART = re.compile(r"(\d+)(?:\s*-\s*(\d+))?")
 
 
 def show(value: Any) -> str:
@@ -98,6 +100,38 @@ def parse_int(name: str, text: str) -> int:
     if _INTEGER.fullmatch(raw):
         return int(raw)
     raise InvalidParameterError(f"{name} must be an integer; got {text!r}")
+
+
+def parse_seeds(name: str, text: str, *, lo: int = 0, hi: int = 2**32 - 1,
+                most: int = 1000) -> tuple[int, ...]:
+    """Seeds from ``"0-4"``, ``"0,2,7"`` or a mix (``"0-2,9"``): sorted, each once.
+
+    Refused, naming ``name``: anything but integers, ranges ``a-b`` with
+    ``a <= b`` and commas; a seed outside ``[lo, hi]``; more than ``most`` seeds.
+
+    Example:
+        >>> parse_seeds("--seeds", "3,0-2")
+        (0, 1, 2, 3)
+    """
+    raw = str(text).strip()
+    seeds: set[int] = set()
+    for part in raw.split(","):
+        m = _SEED_PART.fullmatch(part.strip())
+        if m is None:
+            raise InvalidParameterError(
+                f"{name} must be seeds like 0-4 or 0,2,7 (integers in [{lo}, {hi}]); got "
+                f"{text!r}")
+        a, b = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
+        if a > b:
+            raise InvalidParameterError(f"{name}: range {part.strip()!r} runs backwards; "
+                                        f"write it as {b}-{a}")
+        if a < lo or b > hi:
+            raise InvalidParameterError(
+                f"{name} must be seeds in [{lo}, {hi}]; got {part.strip()!r}")
+        if b - a + 1 + len(seeds) > most:
+            raise InvalidParameterError(f"{name} may name at most {most} seeds; got {text!r}")
+        seeds.update(range(a, b + 1))
+    return tuple(sorted(seeds))
 
 
 def finite_in_range(name: str, value: Any, lo: float | None = None, hi: float | None = None,

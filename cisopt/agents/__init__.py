@@ -27,7 +27,8 @@ _LAZY = {
     "LayerNormTD3Policy": "safe_td3", "RegionPenalty": "safe_td3", "SafeTD3": "safe_td3",
     "SoftUpdateSchedule": "safe_td3",
     "AgentConfig": "train", "EpisodeLogger": "train", "build_agent": "train",
-    "make_training_env": "train", "train_agent": "train",
+    "make_training_env": "train", "train_agent": "train", "train_seeds": "train",
+    "seed_folder": "train",
 }
 
 __all__ = [
@@ -50,7 +51,9 @@ __all__ = [
     "make_training_env",
     "save_policy",
     "shipped_agents",
+    "seed_folder",
     "train_agent",
+    "train_seeds",
 ]
 
 

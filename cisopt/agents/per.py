@@ -45,9 +45,10 @@ class SumTree:
         """Sum of all priorities."""
         return float(self._tree[1])
 
-    def leaves(self) -> np.ndarray:
-        """The priorities of the ``capacity`` leaves."""
-        return self._tree[self._size : self._size + self.capacity].copy()
+    def leaves(self, n: int | None = None) -> np.ndarray:
+        """The priorities of the first ``n`` leaves (default: all ``capacity``), a copy."""
+        n = self.capacity if n is None else min(int(n), self.capacity)
+        return self._tree[self._size : self._size + n].copy()
 
     def update(self, idx: np.ndarray, values: np.ndarray) -> None:
         """Set leaves ``idx`` to ``values`` (>= 0) and refresh their ancestors."""
@@ -57,6 +58,12 @@ class SumTree:
             raise ValueError("priorities must be finite and >= 0")
         pos = idx + self._size
         self._tree[pos] = values
+        if pos.size == 1:  # one new transition: a plain walk up the tree
+            tree, node = self._tree, int(pos[0]) // 2
+            while node >= 1:
+                tree[node] = tree[2 * node] + tree[2 * node + 1]
+                node //= 2
+            return
         pos = np.unique(pos // 2)
         while pos.size and pos[0] >= 1:
             self._tree[pos] = self._tree[2 * pos] + self._tree[2 * pos + 1]
@@ -137,7 +144,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     def importance_weights(self, idx: np.ndarray) -> np.ndarray:
         """``(N P(i))^-beta`` normalized by the largest weight over the buffer."""
         n = self.size()
-        leaves = self.tree.leaves()[:n]
+        leaves = self.tree.leaves(n)
         probs = leaves / leaves.sum()
         w = (n * probs[idx]) ** (-self.beta)
         w_max = (n * probs[probs > 0].min()) ** (-self.beta)

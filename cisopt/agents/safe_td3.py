@@ -27,7 +27,6 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
@@ -74,6 +73,23 @@ class LayerNormTD3Policy(TD3Policy):
         self._hidden = tuple(hidden)
         kwargs.setdefault("net_arch", list(hidden))
         super().__init__(*args, **kwargs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3's ``set_training_mode`` (actor and critics; not the targets), in one flat loop.
+
+        SB3 switches the mode twice per environment step, and its recursive
+        ``nn.Module.train`` costs about 1 ms a switch at the paper's widths.
+        The modules of the actor and the critics are listed once (they are
+        fixed after ``_build``); the flags end up exactly as SB3 sets them.
+        """
+        mods = self.__dict__.get("_mode_modules")
+        if mods is None:
+            mods = [*self.actor.modules(), *self.critic.modules()]
+            self.__dict__["_mode_modules"] = mods
+        mode = bool(mode)
+        for m in mods:
+            m.__dict__["training"] = mode  # what nn.Module.__setattr__ ends up doing
+        self.training = mode
 
     def make_actor(self, features_extractor=None):
         """SB3's actor with its network replaced by a LayerNorm MLP."""
@@ -227,6 +243,25 @@ class SafeTD3(TD3):
             buffer_action = self.policy.scale_action(np.asarray(executed, dtype=np.float32))
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
+    def _actor_params(self) -> list[th.Tensor]:
+        return [p for p in self.actor.parameters() if p.requires_grad]
+
+    def _soft_update(self) -> None:
+        """Polyak averaging of both target networks in one fused call (SB3's update, batched).
+
+        ``target <- (1 - tau) target + tau online`` for every parameter, then
+        the normalization statistics copied (``tau = 1``), as SB3's TD3 does.
+        """
+        with th.no_grad():
+            pairs = [(t, p) for net, tgt in ((self.critic, self.critic_target),
+                                             (self.actor, self.actor_target))
+                     for t, p in zip(tgt.parameters(), net.parameters(), strict=True)]
+            th._foreach_lerp_([t for t, _ in pairs], [p for _, p in pairs], self.tau)
+            targets = self.critic_batch_norm_stats_target + self.actor_batch_norm_stats_target
+            online = self.critic_batch_norm_stats + self.actor_batch_norm_stats
+            for t, p in zip(targets, online, strict=True):
+                t.copy_(p)
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """TD3 updates with importance-weighted critic loss and priority updates."""
         self.policy.set_training_mode(True)
@@ -256,20 +291,17 @@ class SafeTD3(TD3):
                 td = (current[0] - target).detach().cpu().numpy()
                 self.replay_buffer.update_priorities(data.indices, td)
             if self._n_updates % self.policy_delay == 0:
+                actor_params = self._actor_params()
                 pi = self.actor(data.observations)
                 actor_loss = -self.critic.q1_forward(data.observations, pi).mean()
                 if self.region_penalty is not None and self.region_penalty.weight > 0:
                     actor_loss = actor_loss + self.region_penalty(data.observations, pi)
                 actor_losses.append(float(actor_loss.item()))
                 self.actor.optimizer.zero_grad()
-                actor_loss.backward()
+                # only the actor's gradients: the critic's weights get none from this loss
+                actor_loss.backward(inputs=actor_params)
                 self.actor.optimizer.step()
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-                polyak_update(self.critic_batch_norm_stats,
-                              self.critic_batch_norm_stats_target, 1.0)
-                polyak_update(self.actor_batch_norm_stats,
-                              self.actor_batch_norm_stats_target, 1.0)
+                self._soft_update()
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))

@@ -27,7 +27,8 @@ from cisopt.errors import InvalidParameterError
 from cisopt.projection import PROJECTORS, Status
 from cisopt.validate import boolean, choice, finite_in_range, integer_in_range, show, string
 
-__all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "EpisodeLogger"]
+__all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "train_seeds",
+           "EpisodeLogger", "seed_folder"]
 
 #: Largest exploration-noise std (the actions are scaled to [-1, 1]).
 _MAX_NOISE = 10.0
@@ -157,7 +158,8 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
     return SafeTD3(
         LayerNormTD3Policy,
         env,
-        policy_kwargs={"hidden": tuple(config.hidden)},
+        # fused Adam: one kernel per step instead of a Python loop over the tensors
+        policy_kwargs={"hidden": tuple(config.hidden), "optimizer_kwargs": {"fused": True}},
         replay_buffer_class=PrioritizedReplayBuffer,
         replay_buffer_kwargs={"alpha": config.per_alpha, "beta_steps": max(1, config.steps)},
         action_noise=DecayingGaussianNoise(dim, config.noise_sigma0, config.noise_sigma_min,
@@ -175,14 +177,25 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
 
 
 class EpisodeLogger(BaseCallback):
-    """Per-episode return, max and mean |df| (the paper's Figs. 8 and 10), and projections."""
+    """Per-episode figures of training: the paper's Figs. 8 and 10, and safety by the truth.
+
+    Each row: return, max and mean |df|, length, projections, and the
+    executed steps' safety counted by the environment's ground truth
+    (eigenvalues under the step's true grid): ``truly_unstable_steps``,
+    ``collapses`` (voltage collapses) and ``true_margin_min`` (the least
+    ``-max Re lambda`` of the executed points, 1/s; ``-inf`` after a collapse).
+    """
 
     def __init__(self, progress: Callable[[int, int], None] | None = None,
                  total: int = 0) -> None:
         super().__init__()
         self.rows: list[dict[str, float]] = []
-        self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
+        self._new_episode()
         self.progress, self.total = progress, total
+
+    def _new_episode(self) -> None:
+        self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
+        self._collapses, self._margin = 0, float("inf")
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
@@ -191,14 +204,17 @@ class EpisodeLogger(BaseCallback):
         proj = info.get("projection")
         self._proj += int(proj is not None and proj.status is not Status.UNCHANGED)
         self._unstable += int(not info["truly_stable"])
+        self._collapses += int(bool(info["violations"]["voltage_collapse"]))
+        self._margin = min(self._margin, float(info["true_margin"]))
         if self.locals["dones"][0]:
             self.rows.append({
                 "episode": len(self.rows) + 1, "timesteps": self.num_timesteps,
                 "return": self._ret, "max_abs_df": max(self._dfs), "mean_abs_df": float(
                     np.mean(self._dfs)), "length": len(self._dfs), "projections": self._proj,
-                "truly_unstable_steps": self._unstable,
+                "truly_unstable_steps": self._unstable, "collapses": self._collapses,
+                "true_margin_min": self._margin,
             })
-            self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
+            self._new_episode()
         if self.progress is not None and self.num_timesteps % 100 == 0:
             self.progress(self.num_timesteps, self.total)
         return True
@@ -236,5 +252,65 @@ def train_agent(config: AgentConfig, output: str | Path | None = None, *,
                 w.writerows(logger.rows)
         manifest = build_manifest(kind="agent", config=asdict(config), seed=config.seed)
         manifest["train_seconds"] = wall
+        import torch
+
+        manifest["torch_threads"] = torch.get_num_threads()
         (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str) + "\n")
     return model, logger.rows
+
+
+def seed_folder(output: str | Path, seed: int) -> Path:
+    """Where :func:`train_seeds` writes the run of one seed: ``output/seed-<seed>``."""
+    return Path(output) / f"seed-{int(seed)}"
+
+
+def train_seeds(config: AgentConfig, seeds: tuple[int, ...] | list[int], output: str | Path, *,
+                backend: str = "joblib", n_jobs: int = -1, address: str | None = None,
+                progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+    """Train ``config`` once per seed, in parallel, each into :func:`seed_folder`.
+
+    Every run is :func:`train_agent` with ``config``'s fields and its own
+    ``seed``, on one torch thread (one core per run: the runs are the
+    parallelism), on a backend of :mod:`cisopt.parallel`. A run's result does
+    not depend on the backend or on the other seeds.
+
+    Returns:
+        One dict per seed, in ``seeds`` order: ``seed``, ``output``,
+        ``episodes``, ``train_seconds``, the training-safety totals
+        (``truly_unstable_steps``, ``collapses``, ``true_margin_min``) and
+        the last ten episodes' mean ``return`` and ``max_abs_df``.
+    """
+    from cisopt.parallel import map_cells
+
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise InvalidParameterError("seeds must name at least one seed; got none")
+    for s in seeds:
+        integer_in_range("seeds", s, 0, 2**32 - 1)
+    if len(set(seeds)) != len(seeds):
+        raise InvalidParameterError(f"seeds must not repeat; got {list(seeds)}")
+    cells = [(asdict(config), s, str(seed_folder(output, s))) for s in seeds]
+    jobs = len(cells) if n_jobs == -1 else min(n_jobs, len(cells))
+    return map_cells(_train_seed_cell, cells, backend=backend, address=address,
+                     n_jobs=max(1, jobs), progress=progress)
+
+
+def _train_seed_cell(fields: dict[str, Any], seed: int, output: str) -> dict[str, Any]:
+    """One seed of :func:`train_seeds` (module level: the backends pickle it)."""
+    import torch
+
+    torch.set_num_threads(1)
+    config = AgentConfig(**{**fields, "seed": seed})
+    t0 = time.perf_counter()
+    _, rows = train_agent(config, output)
+    last = rows[-10:]
+    return {
+        "seed": seed, "output": output, "episodes": len(rows),
+        "train_seconds": time.perf_counter() - t0,
+        "truly_unstable_steps": int(sum(r["truly_unstable_steps"] for r in rows)),
+        "collapses": int(sum(r["collapses"] for r in rows)),
+        "true_margin_min": float(min((r["true_margin_min"] for r in rows), default=np.inf)),
+        "last10_return": float(np.mean([r["return"] for r in last])) if last else np.nan,
+        "last10_max_abs_df": float(np.mean([r["max_abs_df"] for r in last])) if last
+        else np.nan,
+    }

@@ -1,0 +1,97 @@
+"""Training over seeds: parsing ``--seeds``, one run per seed, the same run as ``--seed``."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from cisopt.errors import InvalidParameterError
+from cisopt.validate import parse_seeds
+
+
+@pytest.mark.parametrize("text, seeds", [
+    ("0-4", (0, 1, 2, 3, 4)), ("3", (3,)), ("7,0,2", (0, 2, 7)), ("0-2, 9", (0, 1, 2, 9)),
+    ("1-1", (1,)), (" 2 - 3 ", (2, 3)), ("0-2,1-3", (0, 1, 2, 3)),
+])
+def test_parse_seeds(text, seeds):
+    assert parse_seeds("--seeds", text) == seeds
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", "--seeds must be seeds like"), ("a-b", "--seeds must be seeds like"),
+    ("-1", "--seeds must be seeds like"), ("4-0", "runs backwards; write it as 0-4"),
+    ("1.5", "--seeds must be seeds like"), ("0,,1", "--seeds must be seeds like"),
+    ("0-5000", "at most 1000 seeds"),
+])
+def test_parse_seeds_refuses(text, match):
+    with pytest.raises(InvalidParameterError, match=match):
+        parse_seeds("--seeds", text)
+
+
+def test_parse_seeds_range():
+    with pytest.raises(InvalidParameterError, match=r"in \[0, 9\]"):
+        parse_seeds("seeds", "8-10", hi=9)
+
+
+def _policy(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files if k != "header"}
+
+
+def test_train_seeds_equals_single_runs(tmp_path):
+    """Each seed's run is the run of that seed alone; the log counts safety by the truth."""
+    from cisopt.agents import AgentConfig, seed_folder, train_agent, train_seeds
+
+    cfg = AgentConfig(projector="bisection", steps=120, learning_starts=60, hidden=(16, 16),
+                      region_penalty=1.0)
+    res = train_seeds(cfg, [1, 0], tmp_path / "sweep", backend="serial")
+    assert [r["seed"] for r in res] == [1, 0]
+    for r in res:
+        assert r["episodes"] == 2 and r["truly_unstable_steps"] == 0 and r["collapses"] == 0
+        assert r["true_margin_min"] > 0
+    train_agent(AgentConfig(**{**cfg.__dict__, "seed": 1}), tmp_path / "one")
+    a = _policy(seed_folder(tmp_path / "sweep", 1) / "policy.npz")
+    b = _policy(tmp_path / "one" / "policy.npz")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    c = _policy(seed_folder(tmp_path / "sweep", 0) / "policy.npz")
+    assert not all(np.array_equal(a[k], c[k]) for k in a)
+    with (seed_folder(tmp_path / "sweep", 0) / "training_log.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {"truly_unstable_steps", "collapses", "true_margin_min"} <= set(rows[0])
+
+
+def test_unfiltered_training_counts_unstable_steps(tmp_path):
+    """Without a filter, exploration leaves the stable set and the log says so."""
+    from cisopt.agents import AgentConfig, train_seeds
+
+    cfg = AgentConfig(projector="none", steps=200, learning_starts=200, hidden=(8,))
+    (r,) = train_seeds(cfg, [0], tmp_path, backend="serial")
+    assert r["truly_unstable_steps"] > 0 and r["true_margin_min"] < 0
+
+
+def test_train_seeds_refuses_bad_seeds(tmp_path):
+    from cisopt.agents import AgentConfig, train_seeds
+
+    with pytest.raises(InvalidParameterError, match="seeds must not repeat"):
+        train_seeds(AgentConfig(steps=10), [1, 1], tmp_path)
+    with pytest.raises(InvalidParameterError, match="at least one seed"):
+        train_seeds(AgentConfig(steps=10), [], tmp_path)
+
+
+def test_cli_seeds(tmp_path, capsys):
+    from cisopt.cli import main
+
+    out = tmp_path / "runs"
+    assert main(["train-agent", "--projector", "limits", "--steps", "60", "--seeds", "0,2",
+                 "--backend", "serial", "--output", str(out)]) == 0
+    text = capsys.readouterr()
+    assert "| 0 | 1 |" in text.out and "| 2 | 1 |" in text.out
+    assert sorted(p.name for p in out.iterdir()) == ["seed-0", "seed-2"]
+    assert (out / "seed-2" / "policy.npz").is_file()
+    assert main(["train-agent", "--seed", "1", "--seeds", "0-1", "--steps", "5",
+                 "--output", str(tmp_path / "x")]) == 2
+    assert "--seed and --seeds: give one" in capsys.readouterr().err
+    assert main(["train-agent", "--seeds", "3-1", "--output", str(tmp_path / "y")]) == 2
+    assert "--seeds: range '3-1' runs backwards" in capsys.readouterr().err
