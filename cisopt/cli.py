@@ -677,7 +677,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
 
         cfg = RegionTrainConfig.from_dict(region.metadata.get("config", {}))
         ops, truth = evaluation_set(cfg, region.params)
-        path = plot_roc_pr(truth.stable, region.probability(ops), args.roc)
+        path = plot_roc_pr(truth.stable, region.probability(ops), args.roc, tau=region.tau)
         print(f"wrote {path}", file=sys.stderr)
     return 0
 
@@ -865,7 +865,9 @@ _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--see
                   "gamma": "--gamma", "noise_sigma0": "--noise",
                   "learning_rate": "--learning-rate", "region_penalty": "--region-penalty",
                   "system": "--system", "region": "--model", "p_only": "--p-only",
-                  "scenario": "--scenario", "knowledge": "--knowledge"}
+                  "scenario": "--scenario", "knowledge": "--knowledge",
+                  "algorithm": "--algorithm", "cost_limit": "--cost-limit",
+                  "lagrangian_lr": "--lagrangian-lr"}
 
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
@@ -885,7 +887,16 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
                           learning_rate=args.learning_rate,
                           region_penalty=args.region_penalty, system=args.system,
                           region=args.model, scenario=args.scenario,
-                          knowledge=args.knowledge)
+                          knowledge=args.knowledge, algorithm=args.algorithm,
+                          **{k: v for k, v in (("cost_limit", args.cost_limit),
+                                               ("lagrangian_lr", args.lagrangian_lr))
+                             if v is not None})
+    lagrangian = cfg.algorithm == "td3-lagrangian"
+    for flag, value in (("--cost-limit", args.cost_limit),
+                        ("--lagrangian-lr", args.lagrangian_lr)):
+        if value is not None and not lagrangian:
+            raise InvalidParameterError(f"{flag} sets td3-lagrangian's multiplier; give it "
+                                        "with --algorithm td3-lagrangian")
     t0 = time.perf_counter()
     if seeds is not None:
         from cisopt.parallel import check_backend
@@ -894,18 +905,21 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
         res = train_seeds(cfg, seeds, args.output, backend=args.backend,
                           n_jobs=-1 if args.jobs is None else args.jobs,
                           address=args.address, progress=_Progress("seeds"))
+        extra = " last-10 cost | final lambda |" if lagrangian else ""
         print("| seed | episodes | train (s) | truly unstable steps | collapses | "
-              "last-10 return | last-10 max abs df (Hz) |")
-        print("|---|---|---|---|---|---|---|")
+              "last-10 return | last-10 max abs df (Hz) |" + extra)
+        print("|---|---|---|---|---|---|---|" + "---|" * (2 if lagrangian else 0))
         for r in res:
+            tail = (f" {r['last10_cost']:.2f} | {r['lagrange_multiplier']:.4g} |"
+                    if lagrangian else "")
             print(f"| {r['seed']} | {r['episodes']} | {r['train_seconds']:.0f} | "
                   f"{r['truly_unstable_steps']} | {r['collapses']} | "
-                  f"{r['last10_return']:.3f} | {r['last10_max_abs_df']:.3f} |")
+                  f"{r['last10_return']:.3f} | {r['last10_max_abs_df']:.3f} |" + tail)
         print(f"wrote {len(res)} runs to {args.output}/seed-<k>/ (policy.npz: what compare "
               f"loads; model.zip, training_log.csv, manifest.json) in "
               f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
         return 0
-    _, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
+    model, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
     if last:
         print(f"{len(rows)} episodes; last {len(last)}: return "
@@ -914,6 +928,10 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
               f"{np.mean([r['mean_abs_df'] for r in last]):.3f} Hz; truly unstable steps "
               f"{sum(r['truly_unstable_steps'] for r in rows)}, collapses "
               f"{sum(r['collapses'] for r in rows)}")
+        if lagrangian:
+            print(f"cost (own region model and limits): last {len(last)} episodes "
+                  f"{np.mean([r['cost'] for r in last]):.2f} per episode (budget "
+                  f"{cfg.cost_limit:g}); final lambda {model.lagrange_multiplier:.4g}")
     print(f"wrote {args.output}/policy.npz (the actor: what compare loads), model.zip, "
           f"training_log.csv, manifest.json in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
@@ -922,6 +940,7 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
 
 #: CompareConfig fields and the compare options that set them.
 _COMPARE_OPTIONS = {"controllers": "--controllers", "episodes": "--episodes", "seed": "--seed",
+                    "seed_design": "--seed-design", "agent_seeds": "--agent-seeds",
                     "backend": "--backend", "address": "--address", "n_jobs": "--jobs",
                     "system": "--system", "region": "--model", "scenario": "--scenario",
                     "margin": "--margin"}
@@ -929,6 +948,7 @@ _COMPARE_OPTIONS = {"controllers": "--controllers", "episodes": "--episodes", "s
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from cisopt.benchmark import QUICK, CompareConfig, compare, with_overrides
+    from cisopt.validate import parse_seeds
 
     output_dir("--output", args.output)
     if args.config:
@@ -943,10 +963,18 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.quick:
         base = with_overrides(base, **QUICK)
     with _as_options(_COMPARE_OPTIONS):
+        crossed = None
+        if args.cross and not args.controllers:
+            from cisopt.benchmark import crossed_controllers
+
+            crossed = crossed_controllers()
         cfg = with_overrides(
-            base, controllers=tuple(args.controllers) if args.controllers else None,
+            base, controllers=tuple(args.controllers) if args.controllers else crossed,
             episodes=args.episodes, seed=args.seed, backend=args.backend,
-            address=args.address, n_jobs=args.jobs, system=args.system, region=args.model)
+            address=args.address, n_jobs=args.jobs, system=args.system, region=args.model,
+            seed_design=args.seed_design,
+            agent_seeds=parse_seeds("--agent-seeds", args.agent_seeds)
+            if args.agent_seeds is not None else None)
     if args.no_figures:
         cfg = with_overrides(cfg, figures=False)
     print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
@@ -958,6 +986,48 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print(res.table())
     for note in res.notes():
         print(f"note: {note}")
+    print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
+          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
+          file=sys.stderr)
+    return 0
+
+
+#: The counterfactual run's keywords and the compare-projectors options that set them.
+_COMPARE_PROJECTORS_OPTIONS = {"reference": "--reference", "controllers": "--reference",
+                               "projectors": "--projectors", "episodes": "--episodes",
+                               "episode_steps": "--steps", "seed": "--seed",
+                               "backend": "--backend", "address": "--address",
+                               "n_jobs": "--jobs", "system": "--system",
+                               "scenario": "--scenario", "region": "--model", "tol": "--tol"}
+
+
+def _cmd_compare_projectors(args: argparse.Namespace) -> int:
+    from cisopt.benchmark import DEFAULT_PROJECTORS, QUICK_COUNTERFACTUAL, counterfactual
+
+    output_dir("--output", args.output)
+    _check_model(args)
+    projectors = DEFAULT_PROJECTORS
+    if args.projectors is not None:
+        projectors = tuple(p.strip() for p in args.projectors.split(",") if p.strip())
+    sizes = dict(QUICK_COUNTERFACTUAL) if args.quick else {}
+    for key, value in (("episodes", args.episodes), ("episode_steps", args.steps)):
+        if value is not None:
+            sizes[key] = value
+    kw = {k: v for k, v in (("seed", args.seed), ("backend", args.backend),
+                            ("address", args.address), ("n_jobs", args.jobs),
+                            ("system", args.system), ("scenario", args.scenario),
+                            ("region", args.model), ("tol", args.tol)) if v is not None}
+    n_ep = sizes.get("episodes", 20)
+    print(f"compare-projectors: {args.reference} decides what executes; "
+          f"{', '.join(projectors)} project its raw actions counterfactually; {n_ep} episodes "
+          f"of {sizes.get('episode_steps', 50)} steps (seeds from {kw.get('seed', 1000)})",
+          file=sys.stderr)
+    t0 = time.perf_counter()
+    with _as_options(_COMPARE_PROJECTORS_OPTIONS):
+        res = counterfactual(args.reference, projectors, **sizes, **kw,
+                             progress=_Progress("episodes"))
+    files = res.save(args.output)
+    print(res.table())
     print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
           f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
           file=sys.stderr)
@@ -993,7 +1063,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
           f"{res.modulation_peak:.2f} of Vdc/sqrt(3)"
           + (" (a real converter would saturate)" if res.modulation_peak > 1 else ""))
     if args.plot:
-        plot_simulation({"simulation": res}, args.plot)
+        plot_simulation({"simulation": res}, args.plot, params=params)
         from cisopt.manifest import build_manifest, write_sidecar
 
         write_sidecar(args.plot, build_manifest(kind="simulation", config={
@@ -1029,6 +1099,18 @@ def _parser_compare(sub) -> None:
                    "Re(lambda) is below SIGMA 1/s (default 0: plain stability)")
     p.add_argument("--episodes", type=_INT, help="evaluation episodes (default 20)")
     p.add_argument("--seed", type=_INT, help="seed of episode 0 (default 1000)")
+    p.add_argument("--seed-design", choices=("split", "crossed"), default=None,
+                   help="how an agent's training seeds share the episodes: split (default: "
+                   "episode k is played by seed number k %% S, the run's cost does not grow "
+                   "with S) or crossed (every seed plays every episode, S times the cells)")
+    p.add_argument("--cross", action="store_true",
+                   help="the crossed comparison: every agent behind every filter "
+                   "(td3-limits, safe-td3-bisection, -nlp, -qp x limits, bisection, nlp, qp, "
+                   "safety-layer, oracle; names <agent>@<filter>), with an agents x filters "
+                   "table; "
+                   "--controllers NAME@FILTER ... picks others")
+    p.add_argument("--agent-seeds", metavar="SEEDS",
+                   help="training seeds of the agents to run, e.g. 0-2 (default: all shipped)")
     p.add_argument("--output", default="compare-results",
                    help="output folder (default ./compare-results)")
     p.add_argument("--config", help="TOML file with a [compare] table (CompareConfig fields)")
@@ -1038,6 +1120,44 @@ def _parser_compare(sub) -> None:
     _add_system_option(p, default=None)
     _add_model_option(p)
     p.set_defaults(func=_cmd_compare)
+
+
+def _parser_compare_projectors(sub) -> None:
+    from cisopt.benchmark import CONTROLLERS, DEFAULT_PROJECTORS, DISAGREEMENT_TOL
+    from cisopt.envs import SCENARIOS
+    from cisopt.projection import PROJECTORS
+
+    p = sub.add_parser(
+        "compare-projectors",
+        help="every projector on the SAME raw actions at the SAME states (counterfactual)",
+        description="Run one reference controller behind its own safety filter over the "
+        "seeded evaluation episodes (those of compare); at every step hand its tentative "
+        "action, at the state its filter sees, to every listed projector's filter. Only the "
+        "reference's filter decides what executes: the other outputs are counterfactual, "
+        "judged by the true grid's eigenvalues but never fed back. Prints the per-projector "
+        "table and the pairwise disagreement; writes results.csv, rollout.csv, summary.csv, "
+        "disagreement.csv, summary.json and manifest.json.",
+    )
+    p.add_argument("--reference", default="safe-td3-bisection", choices=list(CONTROLLERS),
+                   metavar="NAME", help="the controller whose rollout it is and whose filter "
+                   "decides what executes (default safe-td3-bisection)")
+    p.add_argument("--projectors", metavar="A,B,C",
+                   help=f"comma-separated projectors, of: {', '.join(PROJECTORS)} (default "
+                   f"{','.join(DEFAULT_PROJECTORS)})")
+    p.add_argument("--episodes", type=_INT, help="evaluation episodes (default 20)")
+    p.add_argument("--steps", type=_INT, help="decision steps per episode (default 50)")
+    p.add_argument("--seed", type=_INT, help="seed of episode 0 (default 1000)")
+    p.add_argument("--scenario", choices=list(SCENARIOS),
+                   help="grid scenario (default nominal)")
+    p.add_argument("--tol", type=_REAL, help="two outputs disagree when farther apart than "
+                   f"this (A, at the measured vd; default {DISAGREEMENT_TOL:g})")
+    p.add_argument("--output", default="compare-projectors-results",
+                   help="output folder (default ./compare-projectors-results)")
+    p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
+    _add_backend_options(p, default=None, jobs_default=None)
+    _add_system_option(p, default=None)
+    _add_model_option(p)
+    p.set_defaults(func=_cmd_compare_projectors)
 
 
 def _parser_simulate(sub) -> None:
@@ -1262,10 +1382,12 @@ def _parser_train_agent(sub) -> None:
 
     p = sub.add_parser(
         "train-agent",
-        help="train Safe-TD3 behind a projector",
+        help="train Safe-TD3 (or TD3-Lagrangian) behind a projector",
         description="Train Safe-TD3 (LayerNorm 400-300 actor and twin critics, prioritized "
         "replay of executed actions, decaying exploration noise) in cisopt/ESSFrequency-v0 "
-        "behind the chosen projector ('none' trains unfiltered). Writes model.zip, "
+        "behind the chosen projector ('none' trains unfiltered); --algorithm td3-lagrangian "
+        "adds a cost critic and a Lagrange multiplier (the constrained-RL baseline, "
+        "with --projector limits). Writes model.zip, "
         "policy.npz (the actor, what compare loads), training_log.csv (episode return, max and "
         "mean |df|) and manifest.json. The shipped agents used --steps 40000 "
         "--region-penalty 1.",
@@ -1300,6 +1422,18 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--region-penalty", type=_REAL, default=0.0,
                    help="weight of the region-aware actor-loss term (default 0: the paper's "
                    "loss; the shipped agents: 1)")
+    # no choices or defaults from cisopt.agents.train here: it imports torch, and every
+    # command builds this parser; AgentConfig checks the values and holds the defaults
+    p.add_argument("--algorithm", default="td3", metavar="{td3,td3-lagrangian}",
+                   help="td3 (default: Safe-TD3, safe by the filter) or td3-lagrangian (a "
+                   "cost critic and a Lagrange multiplier; the cost: outside S_tau by the "
+                   "region model, or clipped by the filter; train it with --projector limits)")
+    p.add_argument("--cost-limit", type=_REAL, default=None,
+                   help="td3-lagrangian: cost budget, expected cost steps per 50-step episode "
+                   "(default 1)")
+    p.add_argument("--lagrangian-lr", type=_REAL, default=None,
+                   help="td3-lagrangian: multiplier step per episode and unit of cost "
+                   "excess (default 0.01)")
     _add_backend_options(p, default="joblib", jobs_default=None)
     p.set_defaults(func=_cmd_train_agent)
 
@@ -1349,9 +1483,11 @@ def _parser_export_c(sub) -> None:
     p.add_argument("--output", required=True, help="output directory (created if missing)")
     p.add_argument("--tau", type=_TAU, help="threshold of S_tau, in (0, 1) (default: the "
                    "model's)")
-    p.add_argument("--network", choices=list(NETWORK_FORMS), default="mx",
-                   help="CasADi form of the generated network: mx (weights as constant "
-                   "arrays, small and quick to compile; default) or sx (unrolled scalar code)")
+    p.add_argument("--network", choices=list(NETWORK_FORMS), default="dense",
+                   help="form of the generated network: dense (hand-written loops the "
+                   "compiler vectorizes and a tanh within 1.83 ulp, batched fan; default, "
+                   "about 8x faster) or CasADi's code generation, mx (weights as constant "
+                   "arrays) or sx (unrolled scalar code)")
     p.add_argument("--no-compile", action="store_true", help="write the files only")
     _add_model_option(p)
     _add_param_option(p)
@@ -1423,7 +1559,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"cisopt {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for add in (_parser_compare, _parser_simulate, _parser_label, _parser_scan,
+    for add in (_parser_compare, _parser_compare_projectors,  # compare-projectors: beside it
+                _parser_simulate, _parser_label, _parser_scan,
                 _parser_certify, _parser_train_region, _parser_region, _parser_project,
                 _parser_train_agent, _parser_bench, _parser_export_c):
         add(sub)

@@ -66,6 +66,11 @@ class Registry(Mapping[str, T], Generic[T]):
         group: Entry-point group of third-party plug-ins (``None``: none).
         adapt: Called on every registered object, ``adapt(name, obj) -> obj``:
             checks the kind (raise ``TypeError`` to refuse) and may wrap it.
+        derive: ``derive(name) -> obj | None``: an object for a name that is
+            not registered but composed of registered ones (the benchmark's
+            ``agent@filter``); it raises ``InvalidParameterError`` for a
+            malformed composite and returns None for a plain unknown name.
+            Derived names are not listed.
 
     Example:
         >>> reg = Registry("colour")
@@ -79,8 +84,10 @@ class Registry(Mapping[str, T], Generic[T]):
     """
 
     def __init__(self, kind: str, group: str | None = None, *,
-                 adapt: Callable[[str, Any], T] | None = None) -> None:
+                 adapt: Callable[[str, Any], T] | None = None,
+                 derive: Callable[[str], T | None] | None = None) -> None:
         self.kind = kind
+        self._derive = derive
         self.group = group
         self._adapt = adapt
         self._items: dict[str, T] = {}
@@ -178,6 +185,13 @@ class Registry(Mapping[str, T], Generic[T]):
         """The object of ``name``; an unknown name raises with a "did you mean"."""
         self.load_plugins()
         key = str(name).lower()
+        if key not in self._items and self._derive is not None:
+            try:
+                obj = self._derive(key)
+            except InvalidParameterError as exc:
+                raise InvalidParameterError(f"{field}: {exc}" if field else str(exc)) from None
+            if obj is not None:
+                return obj
         if key not in self._items:
             what = f"{field}: " if field else ""
             raise InvalidParameterError(
@@ -190,7 +204,16 @@ class Registry(Mapping[str, T], Generic[T]):
 
     def __contains__(self, name: object) -> bool:
         self.load_plugins()
-        return isinstance(name, str) and name.lower() in self._items
+        if not isinstance(name, str):
+            return False
+        if name.lower() in self._items:
+            return True
+        if self._derive is None:
+            return False
+        try:
+            return self._derive(name.lower()) is not None
+        except InvalidParameterError:
+            return False
 
     def __iter__(self) -> Iterator[str]:
         self.load_plugins()

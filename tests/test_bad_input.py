@@ -497,8 +497,9 @@ TOML = [
     toml(C + "controllers = [1]", match=r"controllers must be one of .*; got 1",
          case_id="toml-controllers-int"),
     toml("[compare.agents]\nsafe-td3-bisection = 'nope.npz'",
-         match=r"agents\.safe-td3-bisection must be an existing file; got 'nope\.npz' \(does "
-         r"not exist\)", case_id="toml-agent-file-missing"),
+         match=r"agents\.safe-td3-bisection must be an existing file \(or a folder of "
+         r"seed-<k>/policy\.npz\); got 'nope\.npz' \(does not exist\)",
+         case_id="toml-agent-file-missing"),
     toml("[compare.agents]\nsafe-td3-bisection = 3",
          match=r"agents\.safe-td3-bisection must be a policy file path; got 3",
          case_id="toml-agent-file-int"),

@@ -190,8 +190,8 @@ def test_figures_follow_the_system_of_the_run():
                                 episodes=1, episode_steps=4, backend="serial", figures=False))
     data = figure_data(res)
     assert data.region.params == system_params("pq-lcl")
-    log = data.training_logs["safe-td3-bisection"]
-    assert log.parent.parent.name == "pq-lcl" and log.is_file()
+    logs = data.training_logs["safe-td3-bisection"]
+    assert logs and all("pq-lcl" in p.parts and p.is_file() for p in logs)
     # Fig. 7 is labelled by the pq-lcl truth, not the paper's
     rng = np.random.default_rng(res.config.seed)
     ops = np.column_stack([rng.uniform(100, 200, 20_000), rng.uniform(-20, 20, 20_000),

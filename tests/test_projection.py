@@ -20,7 +20,10 @@ FACTORS = {"bisection": (1.3, 1.02), "nlp": (1.01, 1.001), "qp": (2.0, 1.01),
            # exact nearest point of the certified union; the gates keep the inner
            # projector's answer when it is certified, which need not be the nearest
            "certified": (1.01, 1.001), "bisection+gate": (1.6, 1.05), "nlp+gate": (1.6, 1.02),
-           "qp+gate": (2.0, 1.05)}
+           "qp+gate": (2.0, 1.05),
+           # one linearized step, not a nearest-point method: long steps where the tanh
+           # network saturates (max 8.5, median 1.5 at this seed; misses fall back)
+           "safety-layer": (12.0, 2.0)}
 
 
 @pytest.fixture(scope="module")

@@ -48,11 +48,16 @@ PROJECTOR_CHECKS = [
 NO_SAMPLE = {check_bad_input_rejected, check_out_of_range_vd_infeasible}
 # the oracle is slow (eigenvalue searches); the others run at a moderate n
 N_POINTS = {"oracle": 8}
+# distance factors of check_near_optimal where they differ from its defaults (2.0, 1.05):
+# the safety layer's one linearized step is not a nearest-point method
+NEAR_FACTORS = {"safety-layer": {"max_factor": 12.0, "median_factor": 2.0}}
 
 
 def run_check(check, projector, n=40, seed=3):
     if check in NO_SAMPLE:
         return check(projector)
+    if check is check_near_optimal:
+        return check(projector, n=n, seed=seed, **NEAR_FACTORS.get(projector.name, {}))
     return check(projector, n=n, seed=seed)
 
 
@@ -73,7 +78,7 @@ def test_every_check_passes_on_every_projector(name, check):
 @pytest.mark.parametrize("name", list(PROJECTORS))
 def test_check_projector_returns_the_figures(name):
     n = N_POINTS.get(name, 30)
-    report = check_projector(make_projector(name), n=n, seed=5)
+    report = check_projector(make_projector(name), n=n, seed=5, **NEAR_FACTORS.get(name, {}))
     assert set(report) == {"n", "projected", "median_ratio", "max_ratio", "statuses"}
     assert report["n"] == n
     assert sum(report["statuses"].values()) == n

@@ -1,4 +1,4 @@
-"""Agents: Safe-TD3 (paper Algorithm 2) with prioritized replay, and trained policy files.
+"""Agents: Safe-TD3 (paper Algorithm 2), the TD3-Lagrangian baseline, trained policy files.
 
 The public API of the agents layer. The policy files (:class:`Policy`,
 :func:`load_policy`, ...) need numpy only and load eagerly; the training
@@ -16,7 +16,9 @@ from cisopt.agents.policy import (
     load_policy,
     load_shipped_policy,
     save_policy,
+    seed_policies,
     shipped_agents,
+    shipped_seeds,
 )
 from cisopt.lazy import lazy_attributes
 
@@ -28,11 +30,15 @@ _LAZY = {
     "SoftUpdateSchedule": "safe_td3",
     "AgentConfig": "train", "EpisodeLogger": "train", "build_agent": "train",
     "make_training_env": "train", "train_agent": "train", "train_seeds": "train",
-    "seed_folder": "train",
+    "seed_folder": "train", "ALGORITHMS": "train",
+    "TD3Lagrangian": "lagrangian", "CostPrioritizedReplayBuffer": "lagrangian",
+    "step_cost": "lagrangian", "cost_terms": "lagrangian",
 }
 
 __all__ = [
+    "ALGORITHMS",
     "AgentConfig",
+    "CostPrioritizedReplayBuffer",
     "DecayingGaussianNoise",
     "EpisodeLogger",
     "LayerNormTD3Policy",
@@ -44,14 +50,19 @@ __all__ = [
     "SafeTD3",
     "SoftUpdateSchedule",
     "SumTree",
+    "TD3Lagrangian",
     "agents_dir",
     "build_agent",
+    "cost_terms",
     "load_policy",
     "load_shipped_policy",
     "make_training_env",
     "save_policy",
+    "seed_policies",
     "shipped_agents",
+    "shipped_seeds",
     "seed_folder",
+    "step_cost",
     "train_agent",
     "train_seeds",
 ]

@@ -17,10 +17,12 @@ equal to the weights') and refuses anything else with
 :attr:`Policy.sha256` is the hash of the loaded content: what a manifest
 records.
 
-The package ships one policy per training setup under
-``cisopt/data/agents/<name>/`` (``policy.npz``, ``training_log.csv``,
-``manifest.json``); :func:`shipped_agents` lists them and
-:func:`load_shipped_policy` loads one.
+The package ships the agents of each training setup under
+``cisopt/data/agents/<name>/``: one run per training seed in
+``seed-<k>/`` (``policy.npz``, ``training_log.csv``, ``manifest.json``),
+or a single run at the folder's top level; :func:`shipped_agents` lists
+them, :func:`shipped_seeds` their seeds, :func:`seed_policies` the files
+and :func:`load_shipped_policy` loads one.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from cisopt.manifest import (
 )
 
 __all__ = ["Policy", "save_policy", "load_policy", "shipped_agents", "load_shipped_policy",
-           "agents_dir", "SCHEMA", "PolicyFileError"]
+           "shipped_seeds", "seed_policies", "agents_dir", "SCHEMA", "PolicyFileError"]
 
 SCHEMA = "cisopt.policy/2"
 _HEADER_FIELDS = ("schema", "n_layers", "projector", "obs_dim", "action_dim", "config")
@@ -258,17 +260,63 @@ def load_policy(path: str | Path) -> Policy:
     return policy
 
 
+def seed_policies(location: str | Path) -> list[tuple[int, Path]]:
+    """The policy files of one agent, by training seed, sorted by seed.
+
+    ``location`` is a policy file (one seed: its configuration's ``seed``)
+    or an agent folder holding either ``seed-<k>/policy.npz`` (several
+    seeds, as ``cisopt train-agent --seeds`` writes them) or ``policy.npz``
+    (one). An empty list when there is none; the files are not opened
+    except to read a single file's seed.
+    """
+    loc = Path(location)
+    if loc.is_file():
+        return [(int(load_policy(loc).config.get("seed", 0)), loc)]
+    found = []
+    for p in loc.glob("seed-*/policy.npz"):
+        k = p.parent.name[len("seed-"):]
+        if k.isdigit():
+            found.append((int(k), p))
+    if found:
+        return sorted(found)
+    one = loc / "policy.npz"
+    return [(int(load_policy(one).config.get("seed", 0)), one)] if one.is_file() else []
+
+
 def shipped_agents(system: str = "paper") -> list[str]:
     """Names of the agents shipped in the package for ``system`` (trained on it)."""
     d = agents_dir(system)
-    return sorted(p.parent.name for p in d.glob("*/policy.npz")) if d.is_dir() else []
+    if not d.is_dir():
+        return []
+    return sorted(p.name for p in d.iterdir() if p.is_dir() and (
+        (p / "policy.npz").is_file() or any(p.glob("seed-*/policy.npz"))))
 
 
-def load_shipped_policy(name: str, system: str = "paper") -> Policy:
-    """Load the agent ``name`` shipped for ``system`` (see :func:`shipped_agents`)."""
+def shipped_seeds(name: str, system: str = "paper") -> list[int]:
+    """Training seeds of the agent ``name`` shipped for ``system``."""
+    _check_shipped(name, system)
+    return [k for k, _ in seed_policies(agents_dir(system) / name)]
+
+
+def _check_shipped(name: str, system: str) -> None:
     names = shipped_agents(system)
     if name not in names:
         raise InvalidParameterError(
             f"no shipped agent {name!r} for system {system!r}{did_you_mean(name, names)}; "
             f"shipped: {', '.join(names) or 'none'}")
-    return load_policy(agents_dir(system) / name / "policy.npz")
+
+
+def load_shipped_policy(name: str, system: str = "paper", seed: int | None = None) -> Policy:
+    """Load the agent ``name`` shipped for ``system`` (see :func:`shipped_agents`).
+
+    ``seed``: which training seed (:func:`shipped_seeds`); default the lowest.
+    """
+    _check_shipped(name, system)
+    runs = dict(seed_policies(agents_dir(system) / name))
+    if seed is None:
+        seed = min(runs)
+    if seed not in runs:
+        raise InvalidParameterError(
+            f"seed must be a shipped training seed of {name!r} ({', '.join(map(str, runs))}); "
+            f"got {seed!r}")
+    return load_policy(runs[seed])

@@ -1,4 +1,4 @@
-"""`cisopt train-agent`: train Safe-TD3 behind one projector, log and save it."""
+"""`cisopt train-agent`: train Safe-TD3 or TD3-Lagrangian behind one projector, log, save."""
 
 from __future__ import annotations
 
@@ -14,6 +14,13 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from cisopt.agents.lagrangian import (
+    DEFAULT_COST_LIMIT,
+    DEFAULT_LAGRANGIAN_LR,
+    CostPrioritizedReplayBuffer,
+    TD3Lagrangian,
+    cost_terms,
+)
 from cisopt.agents.per import PrioritizedReplayBuffer
 from cisopt.agents.safe_td3 import (
     PAPER_HYPERPARAMETERS,
@@ -27,11 +34,14 @@ from cisopt.errors import InvalidParameterError
 from cisopt.projection import PROJECTORS, Status
 from cisopt.validate import boolean, choice, finite_in_range, integer_in_range, show, string
 
-__all__ = ["AgentConfig", "make_training_env", "build_agent", "train_agent", "train_seeds",
-           "EpisodeLogger", "seed_folder"]
+__all__ = ["ALGORITHMS", "AgentConfig", "make_training_env", "build_agent", "train_agent",
+           "train_seeds", "EpisodeLogger", "seed_folder"]
 
 #: Largest exploration-noise std (the actions are scaled to [-1, 1]).
 _MAX_NOISE = 10.0
+
+#: Training algorithms (``AgentConfig.algorithm``): Safe-TD3, and the TD3-Lagrangian baseline.
+ALGORITHMS = ("td3", "td3-lagrangian")
 
 
 @dataclass(frozen=True)
@@ -68,6 +78,19 @@ class AgentConfig:
             (:data:`cisopt.envs.FILTER_KNOWLEDGE`: ``nominal``, ``margin``,
             ``robust``, ``adaptive``, ``informed``); with ``region`` set, that
             file replaces the shipped region of the kind.
+        algorithm: ``"td3"`` (default: Safe-TD3, learning behind the filter)
+            or ``"td3-lagrangian"`` (:class:`~cisopt.agents.lagrangian.TD3Lagrangian`:
+            a cost critic and a Lagrange multiplier, learning from its own,
+            unfiltered actions; train it behind ``projector="limits"``, so
+            that it learns stability from the cost alone). A configuration
+            without the field (an older policy file's) is a ``"td3"`` one.
+        cost_limit: TD3-Lagrangian's per-episode cost budget ``d``: the
+            expected number of cost steps (outside ``S_tau`` by the region
+            model, or clipped by the filter, or a collapse) per 50-step
+            episode (default 1; in [0, 1e6]; not used by ``"td3"``).
+        lagrangian_lr: TD3-Lagrangian's multiplier step per episode and unit
+            of episode-cost excess (default 0.01; in (0, 1000]; not used by
+            ``"td3"``).
     """
 
     projector: str = "bisection"
@@ -87,6 +110,9 @@ class AgentConfig:
     region: str | None = None
     scenario: str = "nominal"
     knowledge: str = "nominal"
+    algorithm: str = "td3"
+    cost_limit: float = DEFAULT_COST_LIMIT
+    lagrangian_lr: float = DEFAULT_LAGRANGIAN_LR
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
@@ -123,6 +149,10 @@ class AgentConfig:
         if isinstance(self.region, os.PathLike):
             set_(self, "region", os.fspath(self.region))
         string("region", self.region, optional=True, what="a region model file path")
+        set_(self, "algorithm", choice("algorithm", self.algorithm, ALGORITHMS,
+                                       ignore_case=True))
+        finite_in_range("cost_limit", self.cost_limit, 0.0, 1e6)
+        finite_in_range("lagrangian_lr", self.lagrangian_lr, 0.0, 1e3, lo_open=True)
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
@@ -144,7 +174,7 @@ def make_training_env(config: AgentConfig, **env_kwargs: Any):
 
 
 def build_agent(config: AgentConfig, env) -> SafeTD3:
-    """Safe-TD3 with the paper's hyperparameters and the schedules."""
+    """Safe-TD3 (or TD3-Lagrangian) with the paper's hyperparameters and the schedules."""
     dim = int(np.prod(env.action_space.shape))
     penalty = None
     if config.region_penalty > 0 and config.projector != "none":
@@ -155,12 +185,16 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
         penalty = RegionPenalty(region, base.limits, weight=config.region_penalty,
                                 stability=PROJECTORS[config.projector].guarantee
                                 .enforces_stability)
-    return SafeTD3(
+    cls, buffer, extra = SafeTD3, PrioritizedReplayBuffer, {}
+    if config.algorithm == "td3-lagrangian":
+        cls, buffer = TD3Lagrangian, CostPrioritizedReplayBuffer
+        extra = {"cost_limit": config.cost_limit, "lagrangian_lr": config.lagrangian_lr}
+    return cls(
         LayerNormTD3Policy,
         env,
         # fused Adam: one kernel per step instead of a Python loop over the tensors
         policy_kwargs={"hidden": tuple(config.hidden), "optimizer_kwargs": {"fused": True}},
-        replay_buffer_class=PrioritizedReplayBuffer,
+        replay_buffer_class=buffer,
         replay_buffer_kwargs={"alpha": config.per_alpha, "beta_steps": max(1, config.steps)},
         action_noise=DecayingGaussianNoise(dim, config.noise_sigma0, config.noise_sigma_min,
                                            decay_steps=int(0.8 * config.steps),
@@ -171,6 +205,7 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
         verbose=0,
         device="cpu",
         region_penalty=penalty,
+        **extra,
         **{**PAPER_HYPERPARAMETERS, "gamma": config.gamma,
            "learning_rate": config.learning_rate},
     )
@@ -184,6 +219,13 @@ class EpisodeLogger(BaseCallback):
     (eigenvalues under the step's true grid): ``truly_unstable_steps``,
     ``collapses`` (voltage collapses) and ``true_margin_min`` (the least
     ``-max Re lambda`` of the executed points, 1/s; ``-inf`` after a collapse).
+
+    For a :class:`~cisopt.agents.lagrangian.TD3Lagrangian` four more columns:
+    ``cost`` (the episode's cost, :func:`~cisopt.agents.lagrangian.step_cost`
+    summed: what the multiplier ascends on), its parts ``cost_outside`` (steps
+    outside ``S_tau`` by the region model) and ``cost_clipped`` (steps the
+    filter changed), and ``lagrange_multiplier``: the ``lambda`` the actor
+    trained with during the episode (before the step this episode's cost makes).
     """
 
     def __init__(self, progress: Callable[[int, int], None] | None = None,
@@ -192,10 +234,15 @@ class EpisodeLogger(BaseCallback):
         self.rows: list[dict[str, float]] = []
         self._new_episode()
         self.progress, self.total = progress, total
+        self._lagrangian = False
+
+    def _init_callback(self) -> None:
+        self._lagrangian = isinstance(self.model, TD3Lagrangian)
 
     def _new_episode(self) -> None:
         self._ret, self._dfs, self._proj, self._unstable = 0.0, [], 0, 0
         self._collapses, self._margin = 0, float("inf")
+        self._cost, self._outside, self._clipped = 0, 0, 0
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
@@ -206,6 +253,11 @@ class EpisodeLogger(BaseCallback):
         self._unstable += int(not info["truly_stable"])
         self._collapses += int(bool(info["violations"]["voltage_collapse"]))
         self._margin = min(self._margin, float(info["true_margin"]))
+        if self._lagrangian:
+            terms = cost_terms(info)
+            self._cost += int(any(terms))
+            self._outside += int(terms[0])
+            self._clipped += int(terms[1])
         if self.locals["dones"][0]:
             self.rows.append({
                 "episode": len(self.rows) + 1, "timesteps": self.num_timesteps,
@@ -214,6 +266,11 @@ class EpisodeLogger(BaseCallback):
                 "truly_unstable_steps": self._unstable, "collapses": self._collapses,
                 "true_margin_min": self._margin,
             })
+            if self._lagrangian:
+                self.rows[-1].update({
+                    "cost": self._cost, "cost_outside": self._outside,
+                    "cost_clipped": self._clipped,
+                    "lagrange_multiplier": float(self.model.lagrange_multiplier)})
             self._new_episode()
         if self.progress is not None and self.num_timesteps % 100 == 0:
             self.progress(self.num_timesteps, self.total)
@@ -278,7 +335,9 @@ def train_seeds(config: AgentConfig, seeds: tuple[int, ...] | list[int], output:
         One dict per seed, in ``seeds`` order: ``seed``, ``output``,
         ``episodes``, ``train_seconds``, the training-safety totals
         (``truly_unstable_steps``, ``collapses``, ``true_margin_min``) and
-        the last ten episodes' mean ``return`` and ``max_abs_df``.
+        the last ten episodes' mean ``return`` and ``max_abs_df``; for
+        ``td3-lagrangian`` also ``cost`` (total), ``last10_cost`` and the
+        final ``lagrange_multiplier``.
     """
     from cisopt.parallel import map_cells
 
@@ -302,8 +361,13 @@ def _train_seed_cell(fields: dict[str, Any], seed: int, output: str) -> dict[str
     torch.set_num_threads(1)
     config = AgentConfig(**{**fields, "seed": seed})
     t0 = time.perf_counter()
-    _, rows = train_agent(config, output)
+    model, rows = train_agent(config, output)
     last = rows[-10:]
+    extra = {}
+    if isinstance(model, TD3Lagrangian):  # its own cost and the final multiplier
+        extra = {"cost": int(sum(r["cost"] for r in rows)),
+                 "last10_cost": float(np.mean([r["cost"] for r in last])) if last else np.nan,
+                 "lagrange_multiplier": float(model.lagrange_multiplier)}
     return {
         "seed": seed, "output": output, "episodes": len(rows),
         "train_seconds": time.perf_counter() - t0,
@@ -313,4 +377,5 @@ def _train_seed_cell(fields: dict[str, Any], seed: int, output: str) -> dict[str
         "last10_return": float(np.mean([r["return"] for r in last])) if last else np.nan,
         "last10_max_abs_df": float(np.mean([r["max_abs_df"] for r in last])) if last
         else np.nan,
+        **extra,
     }

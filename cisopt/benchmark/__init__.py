@@ -9,6 +9,8 @@ module              holds
                     (entry-point group ``cisopt.controllers``), policy files
 ``config``          :class:`CompareConfig` (keywords or TOML), :data:`QUICK`
 ``runner``          :func:`run_cell` (one controller, one episode), :func:`compare`
+``counterfactual``  :func:`counterfactual`: every projector on one reference's
+                    raw actions at its states (``cisopt compare-projectors``)
 ``summary``         :func:`summarize`, :func:`comparable_rows`, the Markdown table
 ``output``          :class:`CompareResult` and the files it writes
 ``evidence``        the data behind the figures (labels, projections, simulations)
@@ -24,17 +26,29 @@ the figures.
 """
 
 from cisopt.benchmark.config import (
+    CROSS_AGENTS,
+    CROSS_FILTERS,
     DEFAULT_CONTROLLERS,
     QUICK,
+    SEED_DESIGNS,
     CompareConfig,
+    crossed_controllers,
     system_and_region,
     with_overrides,
 )
 from cisopt.benchmark.controllers import (
     CONTROLLERS,
     ControllerSpec,
+    agent_location,
     make_controller,
     policy_path,
+)
+from cisopt.benchmark.counterfactual import (
+    DEFAULT_PROJECTORS,
+    DISAGREEMENT_TOL,
+    QUICK_COUNTERFACTUAL,
+    CounterfactualResult,
+    counterfactual,
 )
 from cisopt.benchmark.output import CompareResult
 from cisopt.benchmark.runner import compare, run_cell
@@ -42,21 +56,37 @@ from cisopt.benchmark.summary import (
     CSV_COLUMNS,
     TIMING_COLUMNS,
     comparable_rows,
+    cross_table,
+    differences,
+    differences_table,
     markdown_table,
     summarize,
 )
 
 __all__ = [
     "CONTROLLERS",
+    "CROSS_AGENTS",
+    "CROSS_FILTERS",
+    "SEED_DESIGNS",
+    "agent_location",
+    "cross_table",
+    "crossed_controllers",
+    "differences",
+    "differences_table",
     "CSV_COLUMNS",
     "CompareConfig",
     "CompareResult",
+    "CounterfactualResult",
     "ControllerSpec",
     "DEFAULT_CONTROLLERS",
+    "DEFAULT_PROJECTORS",
+    "DISAGREEMENT_TOL",
     "QUICK",
+    "QUICK_COUNTERFACTUAL",
     "TIMING_COLUMNS",
     "comparable_rows",
     "compare",
+    "counterfactual",
     "make_controller",
     "markdown_table",
     "policy_path",

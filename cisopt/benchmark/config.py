@@ -24,13 +24,14 @@ from cisopt.validate import (
     string,
 )
 
-__all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "UNCERTAINTY_CONTROLLERS", "QUICK",
-           "with_overrides", "system_and_region", "default_controllers"]
+__all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "SEED_DESIGNS", "UNCERTAINTY_CONTROLLERS",
+           "CROSS_AGENTS", "CROSS_FILTERS", "crossed_controllers", "QUICK", "with_overrides",
+           "system_and_region", "default_controllers"]
 
 #: What a run of the ``nominal`` scenario without ``controllers`` runs, in table order.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
     "no-ess", "droop", "droop+bisection", "td3-limits", "safe-td3-bisection", "safe-td3-nlp",
-    "safe-td3-qp", "safe-td3-oracle", "mpc")
+    "safe-td3-qp", "safe-td3-safety-layer", "safe-td3-oracle", "mpc")
 #: What a run of another scenario (an uncertain grid) without ``controllers`` runs.
 UNCERTAINTY_CONTROLLERS: tuple[str, ...] = (
     "no-ess", "droop", "droop+bisection", "droop+margin", "droop+robust", "droop+adaptive",
@@ -42,6 +43,27 @@ UNCERTAINTY_CONTROLLERS: tuple[str, ...] = (
 def default_controllers(scenario: str) -> tuple[str, ...]:
     """The controllers a run of ``scenario`` compares when none are named."""
     return DEFAULT_CONTROLLERS if scenario == "nominal" else UNCERTAINTY_CONTROLLERS
+
+#: The agents and the filters of the crossed comparison (``cisopt compare --cross``).
+CROSS_AGENTS: tuple[str, ...] = ("td3-limits", "safe-td3-bisection", "safe-td3-nlp",
+                                 "safe-td3-qp")
+CROSS_FILTERS: tuple[str, ...] = ("limits", "bisection", "nlp", "qp", "safety-layer",
+                                  "oracle")
+
+
+def crossed_controllers(agents: tuple[str, ...] = CROSS_AGENTS,
+                        filters: tuple[str, ...] = CROSS_FILTERS) -> tuple[str, ...]:
+    """Every agent behind every filter: ``<agent>@<filter>``, agent by agent.
+
+    The agents x filters table separates what a projector does from how its
+    agent was trained: along a row one trained agent meets every filter,
+    down a column one filter meets every agent.
+    """
+    return tuple(f"{a}@{f}" for a in agents for f in filters)
+
+
+#: How the training seeds of an agent share the evaluation episodes (``seed_design``).
+SEED_DESIGNS = ("split", "crossed")
 
 #: What ``--quick`` / :meth:`CompareConfig.quick` change: 2 episodes of 10 steps.
 QUICK: dict[str, int] = {"episodes": 2, "episode_steps": 10}
@@ -78,6 +100,11 @@ class CompareConfig:
             it). Agents are those shipped for ``system`` where there are
             any, else the paper's, unless ``agents`` names others; the
             manifest records where each was trained (``trained_on``).
+        seed_design: How an agent's training seeds share the episodes:
+            ``split`` (default: episode ``k`` is played by seed number
+            ``k % S``, so each agent runs ``episodes`` episodes in all) or
+            ``crossed`` (every seed plays every episode: ``S`` times the cells).
+        agent_seeds: Training seeds to run (default: every seed an agent has).
     """
 
     controllers: tuple[str, ...] | None = None
@@ -95,6 +122,8 @@ class CompareConfig:
     region: str | None = None
     scenario: str = "nominal"
     margin: float = 0.0
+    seed_design: str = "split"
+    agent_seeds: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
@@ -112,8 +141,7 @@ class CompareConfig:
         if not controllers:
             raise InvalidParameterError("controllers must name at least one controller; got "
                                         "none")
-        set_(self, "controllers", tuple(
-            choice("controllers", name, CONTROLLERS, ignore_case=True) for name in controllers))
+        set_(self, "controllers", tuple(_controller(name) for name in controllers))
         for name, lo, hi in (("episodes", 1, 10_000), ("episode_steps", 1, 10_000),
                              ("mpc_max_iter", 1, 1_000_000)):
             integer_in_range(name, getattr(self, name), lo, hi)
@@ -121,6 +149,19 @@ class CompareConfig:
         set_(self, "droop_gain", finite_in_range("droop_gain", self.droop_gain, 0.0, 1e9,
                                                  unit="W/Hz"))
         n_jobs("n_jobs", self.n_jobs)
+        set_(self, "seed_design", choice("seed_design", self.seed_design, SEED_DESIGNS,
+                                         ignore_case=True))
+        seeds = self.agent_seeds
+        if seeds is not None:
+            if isinstance(seeds, (str, bytes)) or not isinstance(seeds, (tuple, list)) or \
+                    not seeds:
+                raise InvalidParameterError(
+                    f"agent_seeds must be a non-empty list of training seeds; got {show(seeds)}")
+            for k in seeds:
+                integer_in_range("agent_seeds", k, 0, 2**32 - 1)
+            if len(set(seeds)) != len(seeds):
+                raise InvalidParameterError(f"agent_seeds must not repeat; got {list(seeds)}")
+            set_(self, "agent_seeds", tuple(sorted(int(k) for k in seeds)))
         choice("backend", self.backend, BACKENDS)
         string("address", self.address, optional=True, what="a Ray cluster address (a string)")
         boolean("figures", self.figures)
@@ -147,7 +188,7 @@ class CompareConfig:
     def check_files(self, where: str = "") -> None:
         """Refuse an agent policy or region file that does not exist, naming the field."""
         for k, v in self.agents.items():
-            _existing(f"agents.{k}", v, where)
+            _existing(f"agents.{k}", v, where, agent_folder=True)
         if self.region is not None:
             _existing("region", self.region, where)
 
@@ -206,15 +247,29 @@ class CompareConfig:
         """Plain-data form (for manifests and worker processes)."""
         d = asdict(self)
         d["controllers"] = list(self.controllers)
+        if self.agent_seeds is not None:
+            d["agent_seeds"] = list(self.agent_seeds)
         return d
 
 
-def _existing(name: str, path: str, where: str) -> None:
+def _controller(name: Any) -> str:
+    """A registered controller name, or ``<controller>@<filter>`` (checked by the registry)."""
+    if isinstance(name, str) and "@" in name:
+        CONTROLLERS.get_or_raise(name.lower(), "controllers")
+        return name.lower()
+    return choice("controllers", name, CONTROLLERS, ignore_case=True)
+
+
+def _existing(name: str, path: str, where: str, *, agent_folder: bool = False) -> None:
     p = Path(path)
+    if agent_folder and p.is_dir() and any(p.glob("seed-*/policy.npz")):
+        return
     if not p.is_file():
         why = "a folder" if p.is_dir() else "does not exist"
         ctx = f" ({where})" if where else ""
-        raise InvalidParameterError(f"{name} must be an existing file{ctx}; got {path!r} ({why})")
+        alt = " (or a folder of seed-<k>/policy.npz)" if agent_folder else ""
+        raise InvalidParameterError(f"{name} must be an existing file{alt}{ctx}; got {path!r} "
+                                    f"({why})")
 
 
 def with_overrides(config: CompareConfig, **kw: Any) -> CompareConfig:

@@ -12,9 +12,16 @@ name                   controller                               filter
                        (bisection: the paper's Case 2; nlp; qp)
 ``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
                        the eigenvalue oracle (ground truth)
+``droop+safety-layer``  the droop                                safety-layer
+``safe-td3-safety-``   the bisection-trained Safe-TD3 behind    safety-layer
+``layer``              the one-step linearized safety layer
+                       (Dalal et al. 2018)
 ``mpc``                clairvoyant MPC: the lower bound (given  -
                        the episode's hidden truth)
 =====================  =======================================  ============
+
+``<controller>@<filter>`` runs any of them behind another filter (the
+crossed comparison, ``cisopt compare --cross``).
 
 Behind the certified region (``cisopt certify``; not in the default list):
 ``safe-td3-certified`` (the bisection-trained agent behind the ``certified``
@@ -49,11 +56,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cisopt.agents import agents_dir
+from cisopt.agents import agents_dir, seed_policies
 from cisopt.baselines import AgentController, ClairvoyantMPC, Controller, Droop, NoESS
 from cisopt.registry import Registry
 
-__all__ = ["ControllerSpec", "CONTROLLERS", "policy_path", "make_controller"]
+__all__ = ["ControllerSpec", "CONTROLLERS", "policy_path", "agent_location", "make_controller"]
 
 
 @dataclass(frozen=True)
@@ -85,16 +92,26 @@ class ControllerSpec:
             f"{self.projector}/{self.knowledge}"
 
 
-def policy_path(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
-    """The policy file of an agent: its override, else the one shipped for ``system``.
+def agent_location(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
+    """Where an agent's policies are: its override, else the agent shipped for ``system``.
 
-    Without an override (``[compare.agents]``) and without an agent shipped
-    for ``system``, the agent shipped for the paper's system is used.
+    An override (``[compare.agents]``) is a policy file or a folder of
+    ``seed-<k>/policy.npz``. Without one, and without an agent shipped for
+    ``system``, the agent shipped for the paper's system is used.
     """
     if agent in agents:
         return Path(agents[agent])
-    own = agents_dir(system) / agent / "policy.npz"
-    return own if own.is_file() else agents_dir() / agent / "policy.npz"
+    own = agents_dir(system) / agent
+    return own if seed_policies(own) else agents_dir() / agent
+
+
+def policy_path(agent: str, agents: dict[str, str], system: str = "paper") -> Path:
+    """The policy file of an agent's first training seed (see :func:`agent_location`)."""
+    loc = agent_location(agent, agents, system)
+    if loc.is_file():
+        return loc
+    runs = seed_policies(loc)
+    return runs[0][1] if runs else (loc if loc.suffix == ".npz" else loc / "policy.npz")
 
 
 def _no_ess(cfg: dict[str, Any], spec: ControllerSpec) -> Controller:
@@ -126,10 +143,36 @@ def _adapt(name: str, obj: Any) -> ControllerSpec:
                     f"subclass; got {obj!r}")
 
 
+def _crossed(name: str) -> ControllerSpec | None:
+    """``<controller>@<filter>``: a registered controller run behind another filter.
+
+    The crossed comparison (every agent behind every filter) names its
+    controllers so; ``<filter>`` is a registered projector or ``none``. The
+    controller's grid knowledge is kept (``nominal`` for the agents of the
+    nominal scenario).
+    """
+    if "@" not in name:
+        return None
+    from cisopt.errors import InvalidParameterError, did_you_mean
+    from cisopt.projection import PROJECTORS
+
+    base, _, filt = name.rpartition("@")
+    spec = CONTROLLERS.get_or_raise(base, "controllers") if base else None
+    if spec is None:
+        raise InvalidParameterError(f"unknown controller {name!r}: write <controller>@<filter>")
+    if filt != "none" and filt not in PROJECTORS:
+        names = list(dict.fromkeys(["none", *PROJECTORS]))
+        raise InvalidParameterError(
+            f"unknown filter {filt!r} in {name!r}{did_you_mean(filt, names)}; choose one of "
+            f"{', '.join(names)}")
+    return ControllerSpec(spec.factory, None if filt == "none" else filt, spec.agent,
+                          f"{spec.description or base}, run behind {filt}", spec.knowledge)
+
+
 #: Every controller the benchmark knows, in table order (entry-point group
-#: ``cisopt.controllers``).
+#: ``cisopt.controllers``); ``<controller>@<filter>`` runs one behind another filter.
 CONTROLLERS: Registry[ControllerSpec] = Registry("controller", "cisopt.controllers",
-                                                 adapt=_adapt)
+                                                 adapt=_adapt, derive=_crossed)
 for _name, _spec in (
     ("no-ess", ControllerSpec(_no_ess, description="ESS idle (paper base case)")),
     ("droop", ControllerSpec(_droop, description="P = -k_p df, no filter")),
@@ -152,6 +195,12 @@ for _name, _spec in (
         "the bisection agent behind bisection + the certified gate")),
     ("droop+certified", ControllerSpec(_droop, "certified",
                                        description="the droop behind the certified region")),
+    ("droop+safety-layer", ControllerSpec(
+        _droop, "safety-layer", description="the droop behind the one-step linearized safety "
+        "layer (Dalal et al. 2018)")),
+    ("safe-td3-safety-layer", ControllerSpec(
+        _agent, "safety-layer", "safe-td3-bisection",
+        "the bisection agent behind the one-step linearized safety layer")),
     ("mpc", ControllerSpec(_mpc, description="clairvoyant MPC (lower bound; given the "
                                             "episode's hidden truth)")),
     *((f"droop+{k}", ControllerSpec(_droop, "bisection", knowledge=k,

@@ -11,14 +11,19 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cisopt.benchmark.config import CompareConfig
-from cisopt.benchmark.summary import CSV_COLUMNS, markdown_table
+from cisopt.benchmark.summary import (
+    CSV_COLUMNS,
+    cross_table,
+    differences_table,
+    markdown_table,
+)
 from cisopt.manifest import json_default
 
 __all__ = ["CompareResult"]
@@ -38,6 +43,8 @@ class CompareResult:
             controller reports one (the MPC's IPOPT status).
         wall_time: Seconds the run took.
         manifest: Provenance (written as ``manifest.json``).
+        differences: Which differences between controllers are significant
+            (:func:`~cisopt.benchmark.summary.differences`).
     """
 
     config: CompareConfig
@@ -47,6 +54,7 @@ class CompareResult:
     controller_status: dict[str, list[Any]]
     wall_time: float
     manifest: dict[str, Any]
+    differences: list[dict[str, Any]] = field(default_factory=list)
 
     def summary_row(self, controller: str) -> dict[str, Any]:
         """The summary of one controller."""
@@ -72,6 +80,14 @@ class CompareResult:
         interval held the true ``Lg``.
         """
         text = markdown_table(self.summary)
+        cross = cross_table(self.summary)
+        if cross:
+            text += ("\n\nAgents x filters: mean max |df| (Hz) [95 % CI]; executed steps the "
+                     "eigenvalues call unstable:\n\n" + cross)
+        diffs = differences_table(self.differences)
+        if diffs:
+            text += ("\n\nDifferences in max |df| (paired by episode; 95 % intervals over "
+                     "training seeds and episodes):\n\n" + diffs)
         est = [s for s in self.summary if math.isfinite(s.get("estimate_abs_err_mh", math.nan))]
         if est:
             text += ("\n\n| controller | grid estimate: mean \\|Lg error\\| (mH) | steps whose "
@@ -99,6 +115,7 @@ class CompareResult:
         written.append(p)
         p = out / "summary.json"
         p.write_text(json.dumps({"summary": self.summary,
+                                 "differences": self.differences,
                                  "controller_status": self.controller_status,
                                  "wall_time_s": self.wall_time}, indent=2,
                                 default=json_default) + "\n")

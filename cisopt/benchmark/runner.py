@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from cisopt.agents import load_policy, load_shipped_policy
+from cisopt.agents import load_policy, seed_policies
 from cisopt.benchmark.config import CompareConfig, system_and_region
-from cisopt.benchmark.controllers import CONTROLLERS, make_controller, policy_path
+from cisopt.benchmark.controllers import CONTROLLERS, agent_location, make_controller
 from cisopt.benchmark.output import CompareResult
-from cisopt.benchmark.summary import summarize
+from cisopt.benchmark.summary import differences, summarize
 from cisopt.envs import ConverterView, ESSFrequencyEnv, make_filter
 from cisopt.errors import InvalidParameterError
 from cisopt.manifest import build_manifest
@@ -34,13 +34,18 @@ from cisopt.projection import Status
 __all__ = ["compare", "run_cell"]
 
 
-def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, Any]:
+def run_cell(cfg: dict[str, Any], controller: str, episode: int,
+             train_seed: int | None = None, policy: str | None = None) -> dict[str, Any]:
     """One (controller, episode): the rows, the within-step traces, the controller status.
 
     ``cfg`` is :meth:`CompareConfig.to_dict`; a module-level function so that
-    joblib and Ray can ship it to workers.
+    joblib and Ray can ship it to workers. An agent controller runs the
+    policy file ``policy`` (its training seed ``train_seed``; default: the
+    agent's first seed).
     """
     spec = CONTROLLERS.get_or_raise(controller, "controllers")
+    if policy is not None and spec.agent:
+        cfg = {**cfg, "agents": {**cfg["agents"], spec.agent: policy}}
     params, region = system_and_region(cfg)
     base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
                            scenario=cfg.get("scenario", "nominal"))
@@ -68,7 +73,8 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int) -> dict[str, An
         lg_true, rg_true = (float(x) for x in info["grid"])
         belief = out.grid if out is not None else {}
         rows.append({
-            "controller": controller, "episode": episode, "seed": seed, "step": step,
+            "controller": controller, "episode": episode, "seed": seed,
+            "train_seed": train_seed, "step": step,
             "dp": float(dp), "df": float(info["df"]), "df_peak": float(info["df_peak"]),
             "reward": float(reward), "p_raw": p_raw, "q_raw": q_raw, "p": P, "q": Q,
             "vd_before": float(info["vd_before"]), "vd_after": vd_after,
@@ -121,19 +127,21 @@ def compare(config: CompareConfig | None = None, *,
     _check_filter_regions(config)
     agents = _agent_policies(config)
     cfg = config.to_dict()
-    cells = [(cfg, name, k) for name in config.controllers for k in range(config.episodes)]
+    seeds = {name: info["seeds"] for name, info in agents.items()}
+    cells = _cells(cfg, config, seeds)
     t0 = time.perf_counter()
     results = map_cells(run_cell, cells, backend=config.backend, address=config.address,
                         n_jobs=config.n_jobs, progress=progress)
     wall = time.perf_counter() - t0
     rows, traces, status = [], {}, {}
-    for (_, name, k), res in zip(cells, results, strict=True):
+    for (_, name, k, *_), res in zip(cells, results, strict=True):
         rows += res["rows"]
-        if k == 0:
+        if k == 0 and name not in traces:
             traces[name] = res["traces"]
         if res["controller_status"] is not None:
             status.setdefault(name, []).append(res["controller_status"])
-    summary = summarize(rows, config.controllers, margin=config.margin)
+    summary = summarize(rows, config.controllers, margin=config.margin, seed=config.seed)
+    diffs = differences(rows, config.controllers, seed=config.seed)
     manifest = build_manifest(kind="compare", config=cfg, seed=config.seed)
     manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
     manifest["wall_time_s"] = wall
@@ -141,7 +149,31 @@ def compare(config: CompareConfig | None = None, *,
     _, region = system_and_region(cfg)
     manifest["region"] = {"path": cfg.get("region") or "shipped", "sha256": region.sha256,
                           "tau": region.tau, "system": config.system}
-    return CompareResult(config, rows, summary, traces, status, wall, manifest)
+    return CompareResult(config, rows, summary, traces, status, wall, manifest, diffs)
+
+
+def _cells(cfg: dict[str, Any], config: CompareConfig,
+           seeds: dict[str, list[tuple[int, str]]]) -> list[tuple[Any, ...]]:
+    """``(cfg, controller, episode, train_seed, policy)`` of every cell, in table order.
+
+    A controller that is not trained plays every episode. An agent
+    controller with ``S`` training seeds plays, in the ``split`` design,
+    episode ``e`` with seed number ``e % S`` (each agent runs ``episodes``
+    episodes in all, as a one-seed agent did); in the ``crossed`` design
+    every seed plays every episode (``S`` times the cells).
+    """
+    cells: list[tuple[Any, ...]] = []
+    for name in config.controllers:
+        runs = seeds.get(name)
+        for k in range(config.episodes):
+            if not runs:
+                cells.append((cfg, name, k, None, None))
+            elif config.seed_design == "split":
+                s, path = runs[k % len(runs)]
+                cells.append((cfg, name, k, s, path))
+            else:
+                cells += [(cfg, name, k, s, path) for s, path in runs]
+    return cells
 
 
 def _check_filter_regions(config: CompareConfig) -> None:
@@ -163,31 +195,54 @@ def _check_filter_regions(config: CompareConfig) -> None:
 
 
 def _agent_policies(config: CompareConfig) -> dict[str, Any]:
-    """Load every agent controller's policy once: check it fits, return its provenance.
+    """Load every agent controller's policies once: check they fit, return their provenance.
 
-    Fails before any episode runs if a policy is missing, refused by
-    :func:`~cisopt.agents.load_policy` or does not map the environment's 6
-    observations to (P, Q). The ``sha256`` recorded for each is
-    :attr:`~cisopt.agents.Policy.sha256`, computed from the content as loaded
-    (never a field copied from the file), and ``trained_on`` comes from the
-    hashed training configuration.
+    An agent has one policy per training seed (:func:`~cisopt.agents.seed_policies`:
+    ``<agent>/seed-<k>/policy.npz``, or one ``policy.npz``), restricted to
+    ``config.agent_seeds`` when given. Fails before any episode runs if a
+    policy is missing, refused by :func:`~cisopt.agents.load_policy` or does
+    not map the environment's 6 observations to (P, Q). The ``sha256``
+    recorded for each is :attr:`~cisopt.agents.Policy.sha256`, computed from
+    the content as loaded (never a field copied from the file), and
+    ``trained_on`` comes from the hashed training configuration.
     """
     out = {}
     for name in config.controllers:
         spec = CONTROLLERS[name]
         if not spec.agent:
             continue
-        path = policy_path(spec.agent, config.agents, config.system)
-        own = spec.agent in config.agents
-        pol = load_policy(path) if own or path.is_file() else load_shipped_policy(spec.agent)
-        if (pol.obs_dim, pol.action_dim) != (6, 2):
+        location = agent_location(spec.agent, config.agents, config.system)
+        runs = seed_policies(location)
+        if not runs and not location.is_dir():
+            load_policy(location)  # raises the policy file's own error (missing, not a policy)
+        if not runs:
             raise InvalidParameterError(
-                f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
-                f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and Q; a "
-                "--p-only policy does not fit)")
-        trained = pol.config
-        out[name] = {"policy": str(path), "sha256": pol.sha256,
-                     "trained_behind": pol.projector, "run_behind": spec.projector,
+                f"agents: {spec.agent} has no policy at {location} (policy.npz or "
+                "seed-<k>/policy.npz); train it with `cisopt train-agent`")
+        if config.agent_seeds is not None:
+            have = [k for k, _ in runs]
+            missing = [k for k in config.agent_seeds if k not in have]
+            if missing:
+                raise InvalidParameterError(
+                    f"agent_seeds: {spec.agent} has training seeds {have}; got "
+                    f"{list(config.agent_seeds)} (missing {missing})")
+            runs = [(k, p) for k, p in runs if k in config.agent_seeds]
+        own = spec.agent in config.agents
+        seeds, shas, first = [], {}, None
+        for k, path in runs:
+            pol = load_policy(path)
+            shas[str(k)] = pol.sha256
+            if (pol.obs_dim, pol.action_dim) != (6, 2):
+                raise InvalidParameterError(
+                    f"agents: {spec.agent} ({path if own else 'shipped'}) maps {pol.obs_dim} "
+                    f"observations to {pol.action_dim} actions; compare needs 6 -> 2 (P and "
+                    "Q; a --p-only policy does not fit)")
+            seeds.append((k, str(path)))
+            first = first or pol
+        trained = first.config
+        out[name] = {"policy": seeds[0][1], "seeds": seeds,
+                     "sha256": shas[str(seeds[0][0])], "sha256_by_seed": shas,
+                     "trained_behind": first.projector, "run_behind": spec.projector,
                      "trained_on": trained.get("system", "paper"), "run_on": config.system,
                      "trained_scenario": trained.get("scenario", "nominal"),
                      "run_scenario": config.scenario,

@@ -14,14 +14,16 @@ from typing import Any
 import numpy as np
 
 from cisopt.benchmark.controllers import CONTROLLERS
+from cisopt.benchmark.stats import Bootstrap, Scores
 
-__all__ = ["summarize", "comparable_rows", "markdown_table", "TIMING_COLUMNS", "CSV_COLUMNS"]
+__all__ = ["summarize", "differences", "score_tables", "comparable_rows", "markdown_table",
+           "differences_table", "cross_table", "TIMING_COLUMNS", "CSV_COLUMNS", "SCORED"]
 
 #: Columns that hold wall-clock times (not reproducible across runs).
 TIMING_COLUMNS = ("latency_ms", "filter_ms")
 
 CSV_COLUMNS = (
-    "controller", "episode", "seed", "step", "dp", "df", "df_peak", "reward",
+    "controller", "episode", "seed", "train_seed", "step", "dp", "df", "df_peak", "reward",
     "p_raw", "q_raw", "p", "q", "vd_before", "vd_after", "vg", "id", "iq", "current",
     "soc", "margin_hat", "outside_s", "truly_stable", "true_margin", "status",
     "projected", "projector_moved", "guard_scaled", "fallback", "distance", "voltage_guard",
@@ -43,9 +45,65 @@ def comparable_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: norm(v) for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
+#: Per-(seed, episode) scores that get a mean, a 95 % interval and an IQM in the summary.
+SCORED = ("max_abs_df_hz", "mean_abs_df_hz", "return")
+
+
+def _units(rs: list[dict[str, Any]]) -> dict[tuple[Any, int], list[dict[str, Any]]]:
+    """A controller's rows by (training seed, episode)."""
+    by: dict[tuple[Any, int], list[dict[str, Any]]] = {}
+    for r in rs:
+        by.setdefault((r.get("train_seed"), r["episode"]), []).append(r)
+    return by
+
+
+def _unit_scores(unit: list[dict[str, Any]]) -> dict[str, float]:
+    return {"max_abs_df_hz": max(abs(r["df"]) for r in unit),
+            "mean_abs_df_hz": float(np.mean([abs(r["df"]) for r in unit])),
+            "return": float(sum(r["reward"] for r in unit))}
+
+
+def score_tables(rows: list[dict[str, Any]], controllers: tuple[str, ...] | list[str]
+                 ) -> tuple[dict[str, dict[str, Scores]], np.ndarray | None]:
+    """``{metric: {controller: Scores}}`` over (training seed, episode), and the blocks.
+
+    The blocks (episode ``e`` in block ``e % S``, ``S`` the most seeds of
+    any agent) are returned for the ``split`` design (no agent's episode
+    played by two seeds), None for the ``crossed`` one. Controllers that
+    run the same trained agent share a seed group.
+    """
+    present = [c for c in controllers if any(r["controller"] == c for r in rows)]
+    episodes = sorted({r["episode"] for r in rows if r["controller"] in present})
+    col = {e: j for j, e in enumerate(episodes)}
+    tables: dict[str, dict[str, Scores]] = {m: {} for m in SCORED}
+    split, most = True, 1
+    for name in present:
+        units = _units([r for r in rows if r["controller"] == name])
+        seeds = sorted({s for s, _ in units}, key=lambda s: -1 if s is None else s)
+        most = max(most, len(seeds))
+        row = {s: i for i, s in enumerate(seeds)}
+        vals = {m: np.full((len(seeds), len(episodes)), np.nan) for m in SCORED}
+        for (s, e), unit in units.items():
+            for m, v in _unit_scores(unit).items():
+                vals[m][row[s], col[e]] = v
+        played = np.isfinite(vals[SCORED[0]])
+        split = split and bool((played.sum(axis=0) <= 1).all())
+        spec = CONTROLLERS.get(name)
+        group = spec.agent if spec is not None and spec.agent else None
+        for m in SCORED:
+            tables[m][name] = Scores(vals[m], group)
+    blocks = np.array(episodes) % most if split and most > 1 else None
+    return tables, blocks
+
+
 def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
-              margin: float = 0.0) -> list[dict[str, Any]]:
+              margin: float = 0.0, seed: int = 0) -> list[dict[str, Any]]:
     """Per-controller figures (see the README's column list).
+
+    The scores (:data:`SCORED`) are means over the (training seed,
+    episode) cells, each with a 95 % bootstrap interval (``_ci_low``,
+    ``_ci_high``; :class:`~cisopt.benchmark.stats.Bootstrap`, seeded by
+    ``seed``) and its interquartile mean (``_iqm``).
 
     Safety is counted by the truth: ``steps_truly_unstable`` (eigenvalues of
     the executed point under the step's TRUE grid), the true margin
@@ -54,17 +112,18 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     margin below ``margin`` 1/s). For a filter with a grid estimate, its
     mean absolute error and the share of steps whose interval holds the truth.
     """
+    tables, blocks = score_tables(rows, controllers)
+    boots = {m: Bootstrap(t, seed=seed, blocks=blocks) for m, t in tables.items()} \
+        if tables[SCORED[0]] else {}
     out = []
     for name in controllers:
         rs = [r for r in rows if r["controller"] == name]
         if not rs:
             continue
-        by_ep: dict[int, list[dict[str, Any]]] = {}
-        for r in rs:
-            by_ep.setdefault(r["episode"], []).append(r)
-        ep_max = [max(abs(r["df"]) for r in v) for v in by_ep.values()]
-        ep_mean = [float(np.mean([abs(r["df"]) for r in v])) for v in by_ep.values()]
-        ep_ret = [sum(r["reward"] for r in v) for v in by_ep.values()]
+        units = _units(rs)
+        ep_max = [_unit_scores(u)["max_abs_df_hz"] for u in units.values()]
+        seeds = {s for s, _ in units if s is not None}
+        unstable_seeds = {r.get("train_seed") for r in rs if not r["truly_stable"]}
         proj = [r for r in rs if r["projected"]]
         lat = [r["latency_ms"] for r in rs if r["latency_ms"] > 0]
         flt = [r["filter_ms"] for r in rs if r["filter_ms"] > 0]
@@ -75,12 +134,13 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
         out.append({
             "controller": name,
             "filter": spec.filter_name,
-            "episodes": len(by_ep),
+            "train_seeds": len(seeds),
+            "episodes": len({e for _, e in units}),
+            "cells": len(units),
             "steps": len(rs),
-            "max_abs_df_hz": float(np.mean(ep_max)),
+            **{k: v for m in SCORED for k, v in _scored(m, name, tables, boots).items()},
             "worst_abs_df_hz": float(np.max(ep_max)),
-            "mean_abs_df_hz": float(np.mean(ep_mean)),
-            "return": float(np.mean(ep_ret)),
+            "seeds_truly_unstable": len(unstable_seeds - {None}),
             "steps_outside_s_tau": int(sum(r["outside_s"] for r in rs)),
             "steps_truly_unstable": int(sum(not r["truly_stable"] for r in rs)),
             "true_margin_min": float(tm.min()),
@@ -114,18 +174,67 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     return out
 
 
+def _scored(metric: str, name: str, tables: dict[str, dict[str, Scores]],
+            boots: dict[str, Bootstrap]) -> dict[str, float]:
+    sc = tables[metric][name]
+    lo, hi = boots[metric].interval(name)
+    return {metric: sc.mean, f"{metric}_ci_low": lo, f"{metric}_ci_high": hi,
+            f"{metric}_iqm": sc.iqm}
+
+
+def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
+                reference: str | None = "safe-td3-bisection", unfiltered: str = "td3-limits",
+                metric: str = "max_abs_df_hz", seed: int = 0) -> list[dict[str, Any]]:
+    """Which differences of ``metric`` between controllers are significant.
+
+    Two families of pairs: every controller against ``reference`` (when
+    run), and the *cost of safety* of every agent behind a stability filter
+    against the ``unfiltered`` agent (TD3 with the operating limits only;
+    the ratio of means is the paper's 1.088). Each row: the difference of
+    means with its paired t interval and p-value, the ratio with its
+    bootstrap interval (:meth:`~cisopt.benchmark.stats.Bootstrap.difference`),
+    and ``significant`` at 95 %.
+    """
+    from cisopt.benchmark.evidence import stability_filtered
+
+    tables, blocks = score_tables(rows, controllers)
+    if metric not in tables:
+        raise ValueError(f"metric must be one of {', '.join(SCORED)}; got {metric!r}")
+    table = tables[metric]
+    if not table:
+        return []
+    boot = Bootstrap(table, seed=seed, blocks=blocks)
+    pairs = []
+    if reference in table:
+        pairs += [(c, reference, "vs reference") for c in table if c != reference]
+    if unfiltered in table:
+        for c in table:
+            spec = CONTROLLERS.get(c)
+            if c != unfiltered and spec is not None and spec.agent and \
+                    stability_filtered(spec.projector):
+                pairs.append((c, unfiltered, "cost of safety"))
+    out = []
+    for a, b, kind in pairs:
+        d = boot.difference(a, b)
+        out.append({"kind": kind, "metric": metric, **d})
+    return out
+
+
 def markdown_table(summary: list[dict[str, Any]]) -> str:
     """The summary as a Markdown table (what ``cisopt compare`` prints)."""
-    head = ("| controller | filter | max \\|df\\| (Hz) | mean \\|df\\| (Hz) | outside "
+    head = ("| controller | filter | seeds | max \\|df\\| (Hz) [95 % CI] | IQM | mean \\|df\\| "
+            "(Hz) | outside "
             "S_tau | truly unstable | true margin min / p1 (1/s) | collapses | changed by "
             "projector / by guard | "
             "projector latency median / p95 (ms) | filter latency median / p95 (ms) | "
             "fallbacks | gap to MPC (Hz) |")
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 15]
     for s in summary:
         gap = s["gap_to_mpc_hz"]
         lines.append(
-            f"| {s['controller']} | {s['filter']} | {s['max_abs_df_hz']:.4f} | "
+            f"| {s['controller']} | {s['filter']} | {s.get('train_seeds') or '-'} | "
+            f"{s['max_abs_df_hz']:.4f} [{s['max_abs_df_hz_ci_low']:.4f}, "
+            f"{s['max_abs_df_hz_ci_high']:.4f}] | {s['max_abs_df_hz_iqm']:.4f} | "
             f"{s['mean_abs_df_hz']:.4f} | {s['steps_outside_s_tau']} | "
             f"{s['steps_truly_unstable']} | {_m(s['true_margin_min'])} / "
             f"{_m(s['true_margin_p1'])} | {s['voltage_collapses']} | "
@@ -133,6 +242,49 @@ def markdown_table(summary: list[dict[str, Any]]) -> str:
             f"{s['latency_median_ms']:.2f} / {s['latency_p95_ms']:.2f} | "
             f"{s['filter_median_ms']:.2f} / {s['filter_p95_ms']:.2f} | {s['fallbacks']} | "
             + ("-" if not math.isfinite(gap) else f"{gap:+.4f}") + " |")
+    return "\n".join(lines)
+
+
+def differences_table(diffs: list[dict[str, Any]]) -> str:
+    """:func:`differences` as a Markdown table (printed after the summary)."""
+    if not diffs:
+        return ""
+    lines = ["| comparison | a | b | a - b (Hz) [95 % CI] | a / b [95 % CI] | p | "
+             "significant |", "|---|---|---|---|---|---|---|"]
+    for d in diffs:
+        lines.append(
+            f"| {d['kind']} | {d['a']} | {d['b']} | {d['difference']:+.4f} "
+            f"[{d['ci_low']:+.4f}, {d['ci_high']:+.4f}] | {d['ratio']:.3f} "
+            f"[{d['ratio_ci_low']:.3f}, {d['ratio_ci_high']:.3f}] | {d['p_value']:.3g} | "
+            f"{'yes' if d['significant'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def cross_table(summary: list[dict[str, Any]]) -> str:
+    """The ``<agent>@<filter>`` rows of a summary as an agents x filters Markdown table.
+
+    Each cell: mean max |df| (Hz) with its 95 % interval, and the executed
+    steps the eigenvalues call unstable. Empty when no row is crossed.
+    """
+    cells = {}
+    for s in summary:
+        if "@" in s["controller"]:
+            agent, _, filt = s["controller"].rpartition("@")
+            cells[(agent, filt)] = s
+    if not cells:
+        return ""
+    agents = list(dict.fromkeys(a for a, _ in cells))
+    filters = list(dict.fromkeys(f for _, f in cells))
+    lines = ["| agent (trained behind) \\ filter | " + " | ".join(filters) + " |",
+             "|---|" + "---|" * len(filters)]
+    for a in agents:
+        row = []
+        for f in filters:
+            s = cells.get((a, f))
+            row.append("-" if s is None else
+                       f"{s['max_abs_df_hz']:.4f} [{s['max_abs_df_hz_ci_low']:.4f}, "
+                       f"{s['max_abs_df_hz_ci_high']:.4f}]; {s['steps_truly_unstable']} unstable")
+        lines.append(f"| {a} | " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 

@@ -12,10 +12,13 @@ from typing import Any
 
 import numpy as np
 
+from cisopt.model.params import VSCParams
 from cisopt.model.shape import SliceShape
 from cisopt.model.simulate import SimulationResult
+from cisopt.model.stability import eigen_stability
 
-__all__ = ["pyplot", "plot_shapes", "plot_simulation"]
+__all__ = ["pyplot", "plot_shapes", "plot_simulation", "simulation_rates", "simulation_text",
+           "fit_window"]
 
 
 def pyplot() -> Any:
@@ -56,27 +59,73 @@ def plot_shapes(shapes: list[SliceShape], path: str, title: str = "") -> str:
     return path
 
 
+def fit_window(result: SimulationResult) -> tuple[float, float]:
+    """The time window ``(t0, t1)`` (s) :attr:`SimulationResult.growth_rate` is fitted over.
+
+    :func:`~cisopt.model.simulate.envelope_rate`: the second half of the run.
+    """
+    t = np.asarray(result.t, dtype=float)
+    return float(0.5 * t[-1]), float(t[-1])
+
+
+def simulation_rates(result: SimulationResult, params: VSCParams) -> dict[str, float]:
+    """What the linearization at ``result.op`` says, next to the fitted envelope rate.
+
+    Returns ``max_re`` (max Re lambda of the closed loop, 1/s), ``decay_rate``
+    (``-max_re``: the eigenvalue margin, > 0 decays), ``critical_hz`` (the
+    frequency of that mode), ``fit_rate`` (the fitted growth rate of the
+    current envelope, 1/s) and ``fit_t0``, ``fit_t1`` (its window, s).
+    """
+    eig = eigen_stability([result.op], params)
+    t0, t1 = fit_window(result)
+    return {"max_re": float(-eig.margin[0]), "decay_rate": float(eig.margin[0]),
+            "critical_hz": float(eig.critical_hz[0]), "fit_rate": float(result.growth_rate),
+            "fit_t0": t0, "fit_t1": t1}
+
+
+def simulation_text(result: SimulationResult, params: VSCParams | None = None) -> str:
+    """The annotation of one run: the eigenvalue decay rate (given ``params``), then the fit."""
+    t0, t1 = fit_window(result)
+    fit = (f"fitted envelope rate over t = {t0:g}-{t1:g} s: {result.growth_rate:+.4f} 1/s "
+           "(a fit, not the eigenvalue)"
+           if np.isfinite(result.growth_rate) else
+           f"no envelope fit over t = {t0:g}-{t1:g} s")
+    if params is None:
+        return fit
+    r = simulation_rates(result, params)
+    verdict = "stable: decays" if r["max_re"] < 0 else "unstable: grows"
+    tc = abs(1.0 / r["max_re"]) if r["max_re"] != 0 else float("inf")
+    return (f"linearization: max Re \u03bb = {r['max_re']:+.4f} 1/s at {r['critical_hz']:.2f} Hz"
+            f"\n({verdict}, time constant {tc:.3g} s; margin \u2212max Re \u03bb = "
+            f"{r['decay_rate']:+.4f} 1/s)\n{fit}")
+
+
 def plot_simulation(results: dict[str, SimulationResult], path: str, *,
-                    window: float = 0.06) -> str:
+                    window: float = 0.06, params: VSCParams | None = None,
+                    notes: dict[str, str] | None = None) -> str:
     """Three-phase PCC voltage and converter current (start and end of each run).
 
     One column per labelled result (e.g. ``{"raw": ..., "projected": ...}``):
-    the current envelope over the whole run on top, then the last
-    ``window`` seconds of the three-phase voltage and current.
+    the current over the whole run on top, then the last ``window`` seconds of
+    the three-phase voltage and current. Each column says what the
+    linearization at its point says (max Re lambda and the margin, given the
+    system's ``params``: :func:`simulation_rates`) and, labelled as a fit
+    with its window, the fitted envelope rate; ``notes`` adds a line per label.
     """
     plt = pyplot()
     n = len(results)
-    fig, axes = plt.subplots(3, n, figsize=(5.6 * n, 8.0), squeeze=False)
+    width = max(6.4 * n, 8.0)
+    fig, axes = plt.subplots(3, n, figsize=(width, 9.0), squeeze=False)
     for j, (label, r) in enumerate(results.items()):
         a0, a1, a2 = axes[:, j]
         a0.plot(r.t, r.i_dq[:, 0], lw=0.8, label="id")
         a0.plot(r.t, r.i_dq[:, 1], lw=0.8, label="iq")
+        extra = f"\n{notes[label]}" if notes and label in notes else ""
         a0.set_title(f"{label}: (vd, id, iq) = ({r.op[0]:.1f} V, {r.op[1]:.2f} A, "
-                     f"{r.op[2]:.2f} A)\nfitted growth rate {r.growth_rate:+.3f} 1/s",
-                     fontsize=9)
+                     f"{r.op[2]:.2f} A)\n{simulation_text(r, params)}{extra}", fontsize=8.5)
         a0.set_xlabel("t (s)")
         a0.set_ylabel("dq current (A)")
-        a0.legend(fontsize=8)
+        a0.legend(fontsize=8, loc="upper right")
         sel = r.t >= r.t[-1] - window
         for k, ph in enumerate("abc"):
             a1.plot(r.t[sel], r.v_abc[sel, k], lw=0.9, label=f"v{ph}")
@@ -87,8 +136,10 @@ def plot_simulation(results: dict[str, SimulationResult], path: str, *,
         a1.set_title(f"last {1e3 * window:.0f} ms", fontsize=9)
         a1.legend(fontsize=8, loc="upper right")
         a2.legend(fontsize=8, loc="upper right")
-    fig.suptitle("Nonlinear time-domain model after a small kick (current and/or PLL angle)")
+    fig.suptitle("Nonlinear time-domain model after a small kick\n"
+                 "(current and/or PLL angle)" if n == 1 else
+                 "Nonlinear time-domain model after a small kick (current and/or PLL angle)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -38,10 +38,12 @@ from cisopt.projection.oracle import OracleProjector
 from cisopt.projection.qp import QPProjector
 from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector, register_projector
+from cisopt.projection.safety_layer import SafetyLayerProjector
 from cisopt.projection.simple import LimitsProjector, NoFilter
 
 for _cls in (BisectionProjector, NLPProjector, QPProjector, LimitsProjector, OracleProjector,
-             NoFilter, CertifiedProjector, GatedBisection, GatedNlp, GatedQp):
+             NoFilter, CertifiedProjector, GatedBisection, GatedNlp, GatedQp,
+             SafetyLayerProjector):
     PROJECTORS.register(_cls.name, _cls)
 del _cls
 PROJECTORS.seal_builtins()
@@ -116,6 +118,7 @@ __all__ = [
     "ProjectionResult",
     "Projector",
     "QPProjector",
+    "SafetyLayerProjector",
     "Status",
     "bench_grid",
     "bench_projection",

@@ -247,7 +247,12 @@ def bench_projection(
 
 @dataclass(frozen=True)
 class CFilterRow:
-    """The exported C filter (``cisopt export-c``) beside its Python projector, same actions."""
+    """The exported C filter (``cisopt export-c``) beside its Python projector, same actions.
+
+    The figures are those of :attr:`network`, the default form of
+    :func:`~cisopt.projection.export_c.export_c`; :attr:`others` holds the same
+    figures of the other forms measured in the same run.
+    """
 
     n: int
     n_projected: int
@@ -256,52 +261,93 @@ class CFilterRow:
     dnn2_evals: float  #: ``us_per_projected`` in multiples of one DNN2 evaluation (Python)
     max_diff: float  #: largest |C - Python| of the executed currents (A)
     status_diff: int  #: actions whose status differs from the Python projector's
+    network: str = "dense"  #: the network form of these figures (``export_c``'s default)
+    #: The other forms measured: ``{"network", "us_per_action", "us_per_projected",
+    #: "max_diff", "status_diff"}`` each.
+    others: tuple[dict, ...] = ()
 
 
 def bench_c_filter(projector, n: int = 10_000, seed: int = 0, repeat: int = 20,
-                   out_dir=None) -> CFilterRow | None:
+                   out_dir=None, networks: tuple[str, ...] = ("dense", "mx"),
+                   rounds: int = 5) -> CFilterRow | None:
     """Export ``projector`` to C, compile it and measure it on the benchmark's actions.
 
     Returns None where no C compiler is found. The actions are those of
     :func:`bench_projection` (same ``n`` and ``seed``); the Python answers come
-    from one call per action. ``out_dir``: where to write the C (default: a
-    temporary directory, removed afterwards).
+    from one call per action. ``networks``: the network forms to measure
+    (:data:`~cisopt.projection.export_c.NETWORK_FORMS`), the first one the row's
+    figures, the others in :attr:`CFilterRow.others`; every form is timed on the
+    same two sets (all actions, and those the first form moved), in ``rounds``
+    interleaved rounds of ``repeat // rounds`` passes each, and the figures are
+    the fastest round's (the least disturbed on a shared machine). ``out_dir``:
+    where to write the C of the first form (default: a temporary directory,
+    removed afterwards; the others always go to one).
     """
     import tempfile
+    from pathlib import Path
 
     from cisopt.projection.export_c import compile_c, export_c, find_c_compiler, run_c, time_c
 
     if find_c_compiler() is None:
         return None
+    if not networks:
+        from cisopt.errors import InvalidParameterError
+
+        raise InvalidParameterError("networks must name at least one network form; got ()")
     lim = projector.limits
     rng = np.random.default_rng(seed)
     vd = rng.uniform(lim.v_min, lim.v_max, n)
     actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
-    with tempfile.TemporaryDirectory() as tmp:
-        harness = compile_c(export_c(projector, out_dir or tmp))
-        c_act, c_st = run_c(harness, actions, vd)
-        moved = c_st != Status.UNCHANGED
-        t_all = time_c(harness, actions, vd, repeat=repeat) / 1e3
-        t_moved = (time_c(harness, actions[moved], vd[moved], repeat=repeat) / 1e3
-                   if moved.any() else float("nan"))
     py = [projector.project(actions[j : j + 1], float(vd[j])) for j in range(n)]
     py_act = np.concatenate([r.action for r in py])
     py_st = np.concatenate([r.status for r in py])
+    figures = []
+    moved = None
+    rounds = max(1, min(int(rounds), int(repeat)))
+    per = max(1, int(repeat) // rounds)
+    with tempfile.TemporaryDirectory() as tmp:
+        harnesses = []
+        for k, form in enumerate(networks):
+            where = out_dir if (k == 0 and out_dir) else Path(tmp) / form
+            harness = compile_c(export_c(projector, where, network=form))
+            c_act, c_st = run_c(harness, actions, vd)
+            if moved is None:
+                moved = c_st != Status.UNCHANGED
+            harnesses.append(harness)
+            figures.append({"network": form, "us_per_action": np.inf,
+                            "us_per_projected": np.inf if moved.any() else float("nan"),
+                            "max_diff": float(np.max(np.abs(c_act - py_act) / vd[:, None])),
+                            "status_diff": int((c_st != py_st).sum())})
+        for _ in range(rounds):
+            for harness, fig in zip(harnesses, figures, strict=True):
+                t = time_c(harness, actions, vd, repeat=per) / 1e3
+                fig["us_per_action"] = min(fig["us_per_action"], t)
+                if moved.any():
+                    t = time_c(harness, actions[moved], vd[moved], repeat=per) / 1e3
+                    fig["us_per_projected"] = min(fig["us_per_projected"], t)
     cost = dnn2_cost(projector.region, seed=seed)
-    return CFilterRow(n=n, n_projected=int(moved.sum()), us_per_action=t_all,
-                      us_per_projected=t_moved, dnn2_evals=t_moved / cost.single_us,
-                      max_diff=float(np.max(np.abs(c_act - py_act) / vd[:, None])),
-                      status_diff=int((c_st != py_st).sum()))
+    head = figures[0]
+    return CFilterRow(n=n, n_projected=int(moved.sum()), us_per_action=head["us_per_action"],
+                      us_per_projected=head["us_per_projected"],
+                      dnn2_evals=head["us_per_projected"] / cost.single_us,
+                      max_diff=head["max_diff"], status_diff=head["status_diff"],
+                      network=head["network"], others=tuple(figures[1:]))
 
 
 def format_c_row(row: CFilterRow | None, method: str = "bisection") -> str:
-    """One line on the C filter (or why there is none)."""
+    """One line on the C filter (or why there is none), with the other network forms'."""
     if row is None:
         return f"C filter ({method}): no C compiler (cc, gcc or clang) on PATH; not measured"
-    return (f"C filter ({method}, `cisopt export-c`): {row.us_per_action:.2f} µs per action "
-            f"over all {row.n} actions, {row.us_per_projected:.2f} µs per projected action "
-            f"({row.n_projected}; {row.dnn2_evals:.2f} × one numpy DNN2 evaluation); equal to "
-            f"the Python projector to {row.max_diff:.1e} A, {row.status_diff} statuses differ")
+    text = (f"C filter ({method}, `cisopt export-c`, {row.network} network): "
+            f"{row.us_per_action:.2f} µs per action over all {row.n} actions, "
+            f"{row.us_per_projected:.2f} µs per projected action ({row.n_projected}; "
+            f"{row.dnn2_evals:.2f} × one numpy DNN2 evaluation); equal to the Python projector "
+            f"to {row.max_diff:.1e} A, {row.status_diff} statuses differ")
+    for o in row.others:
+        text += (f"; {o['network']} network: {o['us_per_action']:.2f} µs per action, "
+                 f"{o['us_per_projected']:.2f} µs per projected action (to "
+                 f"{o['max_diff']:.1e} A, {o['status_diff']} statuses differ)")
+    return text
 
 
 def is_solver_failure(reason: str) -> bool:

@@ -27,28 +27,44 @@ step by step:
    rings of 48 points), embedded point by point: the admissible point nearest
    the tentative current, ``FALLBACK``; none: ``INFEASIBLE``, zero power.
 
-**Design.** The network is CasADi-generated C (``cis_dnn2.c``, issue 16):
+**Design.** The network (``cis_dnn2.c``/``.h``) comes in three forms
+(:data:`NETWORK_FORMS`). The default, ``network="dense"``, is written by
+cisopt itself (no CasADi): the weights of
+:meth:`~cisopt.region.StabilityRegion.folded_layers` as ``static const double``
+arrays (``W.T`` for the values, ``W`` for the gradient: contiguous inner
+loops), the affine layers and the gradient as plain loops that ``-O3``
+vectorizes without reassociating a sum (so a batched evaluation equals the
+one-point one bit for bit), a batched call for the fan's 16 directions (and
+the lattice, 16 points a call) where Python makes one call, and a branch-free
+tanh (Cephes' rational approximations of tanh and exp, one division; max
+error :data:`TANH_MAX_ULP` ulp against a correctly rounded tanh), since libm's
+tanh - 128 calls per evaluation - cost most of a CasADi-form evaluation. It
+evaluates in :class:`~cisopt.projection.rays.RayNet`'s arithmetic: per action
+the vd part of the first layer and the pre-activation at the tentative point,
+per ray ``B = d0 w_id + d1 w_iq``, along it ``tanh(a + t B)``, and the
+region's checks as :meth:`~cisopt.region.StabilityRegion.logit` sums its
+first layer. ``network="mx"`` and ``"sx"`` are CasADi-generated C (issue 16):
 one function for the logit at ``o = (vd, id, iq)`` and one for the logit and
-its gradient (:func:`casadi.gradient`). By default the graph is built as an
-MX expression from :attr:`~cisopt.region.StabilityRegion.weights` - the same
+its gradient (:func:`casadi.gradient`); ``"mx"`` builds the graph as an MX
+expression from :attr:`~cisopt.region.StabilityRegion.weights` - the same
 arithmetic as :meth:`~cisopt.region.StabilityRegion.to_casadi`, checked
 against it at export - so the weights stay constant arrays and the
 generated file stays small (about 130 kB, compiled in under a second);
-``network="sx"`` generates from :meth:`to_casadi` itself, which inlines
-every weight as a scalar operation (about 0.9 MB of C, several seconds to
-compile). The hand-written ``cis_filter.c`` calls the generated functions
-with statically sized work arrays (``sz_arg``, ``sz_res``, ``sz_iw``,
-``sz_w`` written as ``#define``\ s), so the filter is not reentrant: one call
-at a time. Every constant (limits, tau, margins, tolerances, domain, fan,
-lattice) is embedded with full precision (``repr`` of the float), and the
-comparisons keep Python's order and semantics (``min``/``max`` of Python,
-``numpy.argmax``'s first maximum). The network is evaluated at the point
-``(vd, id, iq)`` rather than in the folded ``a + r B`` form of
-:class:`~cisopt.projection.rays.RayNet`, so results agree with Python to
+``"sx"`` generates from :meth:`to_casadi` itself, which inlines every weight
+as a scalar operation (about 0.9 MB of C, several seconds to compile); the
+filter calls them point by point, with statically sized work arrays
+(``sz_arg``, ``sz_res``, ``sz_iw``, ``sz_w`` written as ``#define``\ s). In
+every form the work arrays are static, so the filter is not reentrant: one
+call at a time. Every constant (limits, tau, margins, tolerances, domain, fan,
+lattice, weights) is embedded with full precision (``repr`` of the float),
+and the comparisons keep Python's order and semantics (``min``/``max`` of
+Python, ``numpy.argmax``'s first maximum). The sums differ from numpy's BLAS
+in order (and the tanh in its last bits), so results agree with Python to
 round-off (``1e-9`` A in the tests), not bit for bit. The lattice search
 sorts the in-bounds lattice points by distance (ties by index, as
-``numpy.argmin``) and stops at the first admissible one: the same point as
-Python's filter-then-argmin with far fewer network evaluations.
+``numpy.argmin``) and stops at the first admissible one (checking 16 a call
+in the dense form): the same point as Python's filter-then-argmin with far
+fewer network evaluations.
 
 Build with the written ``Makefile`` or :func:`compile_c`; :func:`run_c` and
 :func:`time_c` drive the written ``harness.c`` (``P Q vd [soc]`` per line on
@@ -84,19 +100,27 @@ from cisopt.projection.base import CHECK_TOL, EXACT_TOL, Guarantee, Projector, S
 from cisopt.projection.bisection import BisectionProjector
 from cisopt.projection.rays import FEAS_TOL, KAPPA
 
-__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "compile_c", "export_c",
-           "find_c_compiler", "run_c", "time_c"]
+__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "TANH_MAX_ULP", "compile_c",
+           "export_c", "find_c_compiler", "run_c", "time_c"]
 
 #: Compiler flags of :func:`compile_c` and the written Makefile. ``-ffp-contract=off``
 #: keeps ``a * b + c`` two roundings (as in Python) where the target has FMA.
 CFLAGS = ("-O3", "-std=c99", "-ffp-contract=off")
 #: Added by :func:`compile_c` with ``native=True`` (the default, for a harness run on the
-#: machine that builds it): vectorizes the network's matrix products (about 1.6 × faster
-#: here) without changing a bit of the results (no reassociation, no FMA contraction).
+#: machine that builds it): vectorizes the network's loops (AVX2 here: the dense form about
+#: 3.5 × faster, CasADi's mx about 1.6 ×) without changing a bit of the results (no
+#: reassociation, no FMA contraction).
 NATIVE_FLAGS = ("-march=native",)
-#: How the network's C is generated: ``"mx"`` (constant weight arrays) or ``"sx"``
+#: How the network's C is written: ``"dense"`` (the default: hand-written loops over
+#: ``static const double`` weight arrays, a vectorizable tanh, batched evaluations; no
+#: CasADi), or by CasADi code generation: ``"mx"`` (constant weight arrays) or ``"sx"``
 #: (:meth:`~cisopt.region.StabilityRegion.to_casadi` expanded to scalar operations).
-NETWORK_FORMS = ("mx", "sx")
+NETWORK_FORMS = ("dense", "mx", "sx")
+#: Largest error (ulp) of the dense form's tanh measured against a correctly rounded tanh
+#: (``tanhl``; 2e7 points over [-21, 21], [-4, 4], [-1, 1] and tiny arguments; mpmath on
+#: 2.3e4 of them agrees), at x = -0.6304...; libm's tanh measures 2.0-2.2, numpy's 1.15.
+TANH_MAX_ULP = 1.83
+_BATCH = 16  # points per batched network call of the dense form (the fan's 16 directions)
 #: The settings the C filter implements: ``make_projector("bisection")``'s.
 EXPORTABLE_SETTINGS: dict[str, Any] = {
     "search": "illinois", "refine": 2, "fan_rounds": 2, "n_directions": 16, "eps_r": 5e-3,
@@ -115,7 +139,7 @@ class CExport:
         out_dir: The output directory.
         header: ``cis_filter.h``, the API.
         source: ``cis_filter.c``, the filter.
-        network: The CasADi-generated network, ``(cis_dnn2.c, cis_dnn2.h)``.
+        network: The network, ``(cis_dnn2.c, cis_dnn2.h)`` (dense loops or CasADi's).
         harness: ``harness.c``, the stdin/stdout and benchmark driver.
         makefile: ``Makefile``.
         readme: ``README.md``.
@@ -221,20 +245,21 @@ def _comment(text: str) -> str:
     return text.replace("*/", "* /")
 
 
-def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") -> CExport:
+def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense") -> CExport:
     """Write the C safety filter of ``projector`` into ``out_dir`` (created if missing).
 
     ``projector`` must be the ``bisection`` projector in its default mode
     (``make_projector("bisection")``, any region, limits, tau and seed):
     other settings raise :class:`~cisopt.errors.InvalidParameterError` naming
-    the setting. Writes ``cis_filter.h``, ``cis_filter.c``, the CasADi-generated
-    ``cis_dnn2.c``/``cis_dnn2.h``, ``harness.c``, ``Makefile``, ``README.md``
-    and ``manifest.json``.
+    the setting. Writes ``cis_filter.h``, ``cis_filter.c``, the network
+    ``cis_dnn2.c``/``cis_dnn2.h`` (dense C loops, or CasADi-generated),
+    ``harness.c``, ``Makefile``, ``README.md`` and ``manifest.json``.
 
     Args:
         projector: The projector to export.
         out_dir: Output directory.
-        network: How CasADi generates the network (:data:`NETWORK_FORMS`).
+        network: The network's C (:data:`NETWORK_FORMS`): ``"dense"`` (the default,
+            hand-written loops, no CasADi), ``"mx"`` or ``"sx"`` (CasADi code generation).
 
     Returns:
         The written paths.
@@ -243,23 +268,45 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") 
     if network not in NETWORK_FORMS:
         raise InvalidParameterError(f"network must be one of {NETWORK_FORMS}; got "
                                     f"{network!r}{did_you_mean(str(network), NETWORK_FORMS)}")
-    import casadi as ca
-
     import cisopt
 
     p: BisectionProjector = projector  # type: ignore[assignment]
     region, lim = p.region, p.limits
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    f_logit, f_grad = _network_functions(region, network)
-    cg = ca.CodeGenerator(f"{_NET}.c", {"with_header": True, "casadi_real": "double",
-                                          "casadi_int": "long long"})
-    cg.add(f_logit)
-    cg.add(f_grad)
-    cg.generate(str(out) + "/")
-    sizes = {k: max(1, int(getattr(f_logit, f"sz_{k}")()), int(getattr(f_grad, f"sz_{k}")()))
-             for k in ("arg", "res", "iw", "w")}
     sha = region.sha256
+    sizes: dict[str, int] | None = None
+    if network == "dense":
+        dense = _dense_network(region, p)
+        glue = string.Template(_GLUE_DENSE).substitute(ray_bias=_c(p._net().b_out),
+                                                         batch=str(_BATCH))
+        net_desc = (f"dense C loops written by cisopt ({_NET}.c; vectorizable tanh, max "
+                    f"error {TANH_MAX_ULP} ulp)")
+        net_readme = string.Template(_DENSE_README).substitute(
+            batch=_BATCH, tanh_ulp=TANH_MAX_ULP, widths=dense["subs"]["widths"]).rstrip()
+        net_info: dict[str, Any] = {"form": "dense", "batch": _BATCH,
+                                    "tanh_max_error_ulp": TANH_MAX_ULP,
+                                    "widths": dense["widths"]}
+    else:
+        import casadi as ca
+
+        f_logit, f_grad = _network_functions(region, network)
+        cg = ca.CodeGenerator(f"{_NET}.c", {"with_header": True, "casadi_real": "double",
+                                              "casadi_int": "long long"})
+        cg.add(f_logit)
+        cg.add(f_grad)
+        cg.generate(str(out) + "/")
+        sizes = {k: max(1, int(getattr(f_logit, f"sz_{k}")()),
+                        int(getattr(f_grad, f"sz_{k}")()))
+                 for k in ("arg", "res", "iw", "w")}
+        glue = string.Template(_GLUE_CASADI).substitute(
+            net=_NET, **{f"sz_{k}": str(v) for k, v in sizes.items()})
+        net_desc = f"CasADi {ca.__version__} code generation ({network} form), {_NET}.c"
+        net_readme = (f"generated by CasADi {ca.__version__} ({network} form: "
+                      + ("the weights as constant arrays" if network == "mx" else
+                         "every weight inlined as a scalar operation")
+                      + "), with libm's tanh; one call per point.")
+        net_info = {"form": network, "casadi": ca.__version__, "casadi_work": sizes}
     dom = np.asarray(region.domain, dtype=float)
     lattice = np.asarray(p._fallback_lattice, dtype=float)
     settings = {name: getattr(p, name) for name in EXPORTABLE_SETTINGS} | {
@@ -269,7 +316,8 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") 
                  + p.fan_rounds * (p.n_directions + m_it) + 1 + n_lat)
     subs = {
         "sha": sha, "tau": _c(p.tau), "logit_tau": _c(p.logit_tau),
-        "version": cisopt.__version__, "casadi": ca.__version__, "network": network,
+        "version": cisopt.__version__, "network": network, "net_desc": _comment(net_desc),
+        "net_glue": glue, "net_readme": net_readme,
         "settings": _comment(", ".join(f"{k}={v!r}" for k, v in settings.items())),
         "limits": _comment(", ".join(f"{k}={v!r}" for k, v in asdict(lim).items())),
         "p_max": _c(lim.p_max), "q_max": _c(lim.q_max), "i_max": _c(lim.i_max),
@@ -284,8 +332,7 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") 
         "n_anchors": str(p.anchors.shape[0]), "n_lat": str(n_lat),
         "dom_vd_lo": _c(dom[0, 0]), "dom_vd_hi": _c(dom[0, 1]), "dom_id_lo": _c(dom[1, 0]),
         "dom_id_hi": _c(dom[1, 1]), "dom_iq_lo": _c(dom[2, 0]), "dom_iq_hi": _c(dom[2, 1]),
-        "sz_arg": str(sizes["arg"]), "sz_res": str(sizes["res"]), "sz_iw": str(sizes["iw"]),
-        "sz_w": str(sizes["w"]), "fan": _c_points(p._fan), "anchors": _c_points(p.anchors),
+        "fan": _c_points(p._fan), "anchors": _c_points(p.anchors),
         "lattice": _c_points(lattice), "net": _NET, "max_logit": str(max_logit),
         "max_grad": str(p.refine), "cflags": " ".join(CFLAGS),
         "st_unchanged": str(int(Status.UNCHANGED)), "st_projected": str(int(Status.PROJECTED)),
@@ -299,6 +346,9 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") 
              "makefile": _MAKEFILE, "readme": _README}
     for key, path in paths.items():
         path.write_text(string.Template(texts[key]).substitute(subs))
+    if network == "dense":
+        for name, text in ((f"{_NET}.c", _DENSE_C), (f"{_NET}.h", _DENSE_H)):
+            (out / name).write_text(string.Template(text).substitute(subs, **dense["subs"]))
     from cisopt.manifest import build_manifest, json_default
 
     manifest = build_manifest(kind="c-filter", seed=p.seed, config={
@@ -306,7 +356,8 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "mx") 
         "region_sha256": sha, "domain": region.domain, "limits": asdict(lim),
         "current_margin": p.current_margin, "logit_margin": p.logit_margin,
         "exact_tol": EXACT_TOL, "check_tol": CHECK_TOL, "feas_tol": FEAS_TOL, "kappa": KAPPA,
-        "network": network, "casadi_work": sizes, "cflags": list(CFLAGS),
+        "network": network, "network_c": net_info, "casadi_work": sizes,
+        "cflags": list(CFLAGS),
         "max_network_evaluations": {"logit": max_logit, "gradient": p.refine},
         "files": [path.name for path in (*paths.values(), out / f"{_NET}.c",
                                          out / f"{_NET}.h")],
@@ -485,7 +536,7 @@ _HEADER = r"""/* cis_filter.h - deployable CIS safety filter (cisopt $version; d
  * tau:            $tau  (logit tau $logit_tau)
  * projector:      bisection; $settings
  * limits:         $limits
- * network:        CasADi $casadi code generation ($network form), $net.c
+ * network:        $net_desc
  * cisopt version: $version
  *
  * Not reentrant: the network's work arrays are static (one call at a time).
@@ -524,6 +575,7 @@ _SOURCE = r"""/* cis_filter.c - deployable CIS safety filter (cisopt $version; d
  * A port of cisopt.projection: Projector._project_in_range (base.py), the hook
  * BisectionProjector._rays_one (bisection.py) and rays.root, rays.interval and
  * rays.nearest_in_bounds (rays.py), for one action. C99 + libm; no dynamic allocation.
+ * Network: $net_desc.
  * region sha256 $sha
  */
 #include <math.h>
@@ -572,12 +624,6 @@ _SOURCE = r"""/* cis_filter.c - deployable CIS safety filter (cisopt $version; d
 #define CIS_N_ANCHORS $n_anchors
 #define CIS_N_LATTICE $n_lat
 
-/* ---- work arrays of the CasADi functions (sz_arg, sz_res, sz_iw, sz_w) */
-#define CIS_SZ_ARG $sz_arg
-#define CIS_SZ_RES $sz_res
-#define CIS_SZ_IW $sz_iw
-#define CIS_SZ_W $sz_w
-
 /* The fixed fan of the ray searches (BisectionProjector._fan). */
 static const double cis_fan[CIS_N_DIRECTIONS][2] = {
     $fan
@@ -591,56 +637,23 @@ static const double cis_lattice[CIS_N_LATTICE][2] = {
     $lattice
 };
 
-static const casadi_real *cis_arg[CIS_SZ_ARG];
-static casadi_real *cis_res[CIS_SZ_RES];
-static casadi_int cis_iw[CIS_SZ_IW];
-static casadi_real cis_w[CIS_SZ_W];
-
 /* Python's min and max (the first argument unless the second is strictly beyond it). */
 static double py_min(double a, double b) { return b < a ? b : a; }
 static double py_max(double a, double b) { return b > a ? b : a; }
 
-/* ---- the network */
-static double cis_logit(double vd, double x0, double x1)
+$net_glue
+/* The region's domain (StabilityRegion.margin's test). */
+static int cis_in_domain(double vd, double x0, double x1)
 {
-    casadi_real o[3], z = NAN;
-    o[0] = vd;
-    o[1] = x0;
-    o[2] = x1;
-    cis_arg[0] = o;
-    cis_res[0] = &z;
-    if (${net}_logit(cis_arg, cis_res, cis_iw, cis_w, 0) != 0) return NAN;
-    return z;
+    return CIS_DOM_VD_LO <= vd && vd <= CIS_DOM_VD_HI && CIS_DOM_ID_LO <= x0
+           && x0 <= CIS_DOM_ID_HI && CIS_DOM_IQ_LO <= x1 && x1 <= CIS_DOM_IQ_HI;
 }
 
 /* StabilityRegion.margin: logit - logit tau in the domain, -inf outside. */
 static double cis_region_margin(double vd, double x0, double x1)
 {
-    if (!(CIS_DOM_VD_LO <= vd && vd <= CIS_DOM_VD_HI && CIS_DOM_ID_LO <= x0
-          && x0 <= CIS_DOM_ID_HI && CIS_DOM_IQ_LO <= x1 && x1 <= CIS_DOM_IQ_HI))
-        return -INFINITY;
+    if (!cis_in_domain(vd, x0, x1)) return -INFINITY;
     return cis_logit(vd, x0, x1) - CIS_LOGIT_TAU;
-}
-
-/* RayNet's margin: logit - (logit tau + LOGIT_MARGIN), no domain test. */
-static double cis_ray_margin(double vd, double x0, double x1)
-{
-    return cis_logit(vd, x0, x1) - CIS_RAY_OFFSET;
-}
-
-/* RayNet.grad: the gradient of the margin with respect to (id, iq). */
-static void cis_ray_grad(double vd, double x0, double x1, double *g0, double *g1)
-{
-    casadi_real o[3], z = NAN, g[3] = {NAN, NAN, NAN};
-    o[0] = vd;
-    o[1] = x0;
-    o[2] = x1;
-    cis_arg[0] = o;
-    cis_res[0] = &z;
-    cis_res[1] = g;
-    if (${net}_grad(cis_arg, cis_res, cis_iw, cis_w, 0) != 0) g[1] = g[2] = NAN;
-    *g0 = g[1];
-    *g1 = g[2];
 }
 
 /* ---- A_op in currents (Bounds) */
@@ -655,11 +668,7 @@ static int cis_contains(const cis_bounds *b, double x, double y, double tol)
            && hypot(x, y) <= b->i_max + tol;
 }
 
-/* ---- rays (rays.py) */
-typedef struct {
-    double vd, u0, u1, d0, d1, t_in, t_out;
-} cis_ray;
-
+/* ---- rays (rays.py; the ray type cis_ray is the network's, above) */
 /* rays.interval: [t_in, t_out] of u + t d in box (lo0, hi0, lo1, hi1) and |p| <= R. */
 static void cis_interval(double u0, double u1, double d0, double d1, const double box[4],
                          double R, double *t_in, double *t_out)
@@ -759,8 +768,7 @@ static double cis_outside(double r, double t_in, double t_out)
 /* The score along a ray: the margin inside the bounds interval, outside_score else. */
 static double cis_score(const cis_ray *ray, double t)
 {
-    if (ray->t_in <= t && t <= ray->t_out)
-        return cis_ray_margin(ray->vd, ray->u0 + t * ray->d0, ray->u1 + t * ray->d1);
+    if (ray->t_in <= t && t <= ray->t_out) return cis_ray_value(ray, t);
     return cis_outside(t, ray->t_in, ray->t_out);
 }
 
@@ -834,6 +842,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
     x[0] = u0;
     x[1] = u1;
     if (!(CIS_DOM_VD_LO <= vd && vd <= CIS_DOM_VD_HI)) return 0;
+    cis_net_begin(vd, u0, u1);
     inside_u = box[0] <= u0 && u0 <= box[1] && box[2] <= u1 && u1 <= box[3]
                && u0 * u0 + u1 * u1 <= R * R;
     if (inside_u) {
@@ -880,6 +889,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
         double g0, g1, gn;
         ray.d0 = d0;
         ray.d1 = d1;
+        cis_ray_dir(&ray);
         cis_interval(u0, u1, d0, d1, box, R, &ray.t_in, &ray.t_out);
         if (step > 0) { /* the normal ray must be admissible at the present radius */
             f_hi = cis_score(&ray, r);
@@ -910,13 +920,23 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
     /* 3. the fan: any direction admissible just inside the present radius? */
     for (k = 0; k < (CIS_N_DIRECTIONS ? CIS_FAN_ROUNDS : 0); ++k) {
         double rho = r - 2.0 * eps, sc_best = -INFINITY;
-        int j, k_best = 0;
+        double f0[CIS_N_DIRECTIONS], f1[CIS_N_DIRECTIONS], fm[CIS_N_DIRECTIONS];
+        int j, k_best = 0, fj[CIS_N_DIRECTIONS], n_in = 0, q = 0;
         if (rho <= eps) break;
-        for (j = 0; j < CIS_N_DIRECTIONS; ++j) { /* _fan_pick: numpy's argmax, first maximum */
-            double p0 = u0 + rho * cis_fan[j][0], p1 = u1 + rho * cis_fan[j][1], sc = -INFINITY;
+        for (j = 0; j < CIS_N_DIRECTIONS; ++j) { /* the fan's points in the bounds: one batch */
+            double p0 = u0 + rho * cis_fan[j][0], p1 = u1 + rho * cis_fan[j][1];
             if (box[0] <= p0 && p0 <= box[1] && box[2] <= p1 && p1 <= box[3]
-                && p0 * p0 + p1 * p1 <= R * R)
-                sc = cis_ray_margin(vd, p0, p1);
+                && p0 * p0 + p1 * p1 <= R * R) {
+                f0[n_in] = p0;
+                f1[n_in] = p1;
+                fj[n_in] = j;
+                ++n_in;
+            }
+        }
+        if (n_in > 0) cis_ray_margins(n_in, vd, f0, f1, fm);
+        for (j = 0; j < CIS_N_DIRECTIONS; ++j) { /* _fan_pick: numpy's argmax, first maximum */
+            double sc = -INFINITY; /* outside the bounds */
+            if (q < n_in && fj[q] == j) sc = fm[q++];
             if (sc > sc_best) {
                 sc_best = sc;
                 k_best = j;
@@ -927,6 +947,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
         d1 = cis_fan[k_best][1];
         ray.d0 = d0;
         ray.d1 = d1;
+        cis_ray_dir(&ray);
         cis_interval(u0, u1, d0, d1, box, R, &ray.t_in, &ray.t_out);
         f_lo = inside_u ? mu : cis_outside(0.0, ray.t_in, ray.t_out);
         r2 = cis_root(&ray, 0.0, rho, f_lo, sc_best, ray.t_in, &moved);
@@ -952,11 +973,12 @@ static int cis_cand_cmp(const void *pa, const void *pb)
 }
 
 /* The admissible lattice point nearest (u0, u1) (first by index among equals, as
- * numpy.argmin): in-bounds points by distance, the first with the target margin. */
+ * numpy.argmin): in-bounds points by distance, the first with the target margin (checked
+ * CIS_LAT_CHUNK points per network call, in order). */
 static int cis_fallback(const cis_bounds *b, double u0, double u1, double x[2])
 {
     static cis_cand cand[CIS_N_LATTICE];
-    int n = 0, j;
+    int n = 0, j, s;
     for (j = 0; j < CIS_N_LATTICE; ++j) {
         double p0 = cis_lattice[j][0], p1 = cis_lattice[j][1];
         if (cis_contains(b, p0, p1, CIS_CHECK_TOL)) {
@@ -966,12 +988,27 @@ static int cis_fallback(const cis_bounds *b, double u0, double u1, double x[2])
         }
     }
     qsort(cand, (size_t)n, sizeof cand[0], cis_cand_cmp);
-    for (j = 0; j < n; ++j) {
-        double p0 = cis_lattice[cand[j].k][0], p1 = cis_lattice[cand[j].k][1];
-        if (cis_region_margin(b->vd, p0, p1) - CIS_LOGIT_MARGIN >= 0.0) {
-            x[0] = p0;
-            x[1] = p1;
-            return CIS_FILTER_FALLBACK;
+    for (s = 0; s < n; s += CIS_LAT_CHUNK) {
+        double p0[CIS_LAT_CHUNK], p1[CIS_LAT_CHUNK], z[CIS_LAT_CHUNK];
+        int at[CIS_LAT_CHUNK], m = 0, q = 0, e = n - s < CIS_LAT_CHUNK ? n : s + CIS_LAT_CHUNK;
+        for (j = s; j < e; ++j) { /* the chunk's points in the domain: one network call */
+            const double *p = cis_lattice[cand[j].k];
+            if (cis_in_domain(b->vd, p[0], p[1])) {
+                p0[m] = p[0];
+                p1[m] = p[1];
+                at[m] = j;
+                ++m;
+            }
+        }
+        if (m > 0) cis_logits(m, b->vd, p0, p1, z);
+        for (j = s; j < e; ++j) { /* cis_region_margin(...) - CIS_LOGIT_MARGIN >= 0, in order */
+            double mg = -INFINITY;
+            if (q < m && at[q] == j) mg = z[q++] - CIS_LOGIT_TAU;
+            if (mg - CIS_LOGIT_MARGIN >= 0.0) {
+                x[0] = cis_lattice[cand[j].k][0];
+                x[1] = cis_lattice[cand[j].k][1];
+                return CIS_FILTER_FALLBACK;
+            }
         }
     }
     x[0] = 0.0;
@@ -1187,7 +1224,7 @@ and with a SOC (`soc` not NAN) the charge and discharge power the SOC allows
 over dt = $dt s. The stability statement is the learned one (DNN2 >= tau),
 not an eigenvalue certificate.
 
-Every call is bounded: at most $max_logit network (logit) evaluations and
+Every call is bounded: at most $max_logit network (logit) evaluations (points) and
 $max_grad gradient evaluations, no dynamic allocation (C99 + libm; `qsort` from
 the C library), no recursion. The network's work arrays are static: the filter
 is **not reentrant** (one call at a time; guard it in a multi-threaded host).
@@ -1197,7 +1234,7 @@ is **not reentrant** (one call at a time; guard it in a multi-threaded host).
     make              # the harness, with CFLAGS = $cflags
     make libcis_filter.a
 
-or link `cis_filter.c` and `$net.c` (CasADi-generated network) into your
+or link `cis_filter.c` and `$net.c` (the network) into your
 firmware and include `cis_filter.h`. Keep `-ffp-contract=off` (and no
 `-ffast-math`) for results that match cisopt to round-off.
 
@@ -1206,6 +1243,600 @@ firmware and include `cis_filter.h`. Keep `-ffp-contract=off` (and no
     ./cis_harness < actions.txt        # lines "P Q vd" or "P Q vd soc" -> "P_out Q_out status"
     ./cis_harness --bench 100 < actions.txt   # mean ns per action
 
-`manifest.json` records the provenance (cisopt and CasADi versions, region
-hash, limits, settings).
+## The network
+
+`$net.c` ($network form) is $net_readme
+
+`manifest.json` records the provenance (cisopt version, the network's form and,
+for a CasADi form, CasADi's version; region hash, limits, settings).
 """
+
+
+# The network glue of cis_filter.c: the functions the filter calls, per network form.
+_GLUE_CASADI = r"""/* ---- the network: CasADi-generated (${net}.c), one call per point */
+#define CIS_SZ_ARG $sz_arg /* work arrays of the CasADi functions */
+#define CIS_SZ_RES $sz_res
+#define CIS_SZ_IW $sz_iw
+#define CIS_SZ_W $sz_w
+#define CIS_LAT_CHUNK 1 /* lattice points per network call */
+
+static const casadi_real *cis_arg[CIS_SZ_ARG];
+static casadi_real *cis_res[CIS_SZ_RES];
+static casadi_int cis_iw[CIS_SZ_IW];
+static casadi_real cis_w[CIS_SZ_W];
+
+/* The DNN2 logit at o = (vd, x0, x1). */
+static double cis_logit(double vd, double x0, double x1)
+{
+    casadi_real o[3], z = NAN;
+    o[0] = vd;
+    o[1] = x0;
+    o[2] = x1;
+    cis_arg[0] = o;
+    cis_res[0] = &z;
+    if (${net}_logit(cis_arg, cis_res, cis_iw, cis_w, 0) != 0) return NAN;
+    return z;
+}
+
+/* cis_logit of k points at one vd. */
+static void cis_logits(int k, double vd, const double *x0, const double *x1, double *z)
+{
+    int j;
+    for (j = 0; j < k; ++j) z[j] = cis_logit(vd, x0[j], x1[j]);
+}
+
+/* Before the ray searches of one action: nothing to prepare (the network takes points). */
+static void cis_net_begin(double vd, double u0, double u1)
+{
+    (void)vd;
+    (void)u0;
+    (void)u1;
+}
+
+/* RayNet's margin: logit - (logit tau + LOGIT_MARGIN), no domain test. */
+static double cis_ray_margin(double vd, double x0, double x1)
+{
+    return cis_logit(vd, x0, x1) - CIS_RAY_OFFSET;
+}
+
+/* cis_ray_margin of k points at one vd. */
+static void cis_ray_margins(int k, double vd, const double *x0, const double *x1, double *m)
+{
+    int j;
+    for (j = 0; j < k; ++j) m[j] = cis_ray_margin(vd, x0[j], x1[j]);
+}
+
+/* RayNet.grad: the gradient of the margin with respect to (id, iq). */
+static void cis_ray_grad(double vd, double x0, double x1, double *g0, double *g1)
+{
+    casadi_real o[3], z = NAN, g[3] = {NAN, NAN, NAN};
+    o[0] = vd;
+    o[1] = x0;
+    o[2] = x1;
+    cis_arg[0] = o;
+    cis_res[0] = &z;
+    cis_res[1] = g;
+    if (${net}_grad(cis_arg, cis_res, cis_iw, cis_w, 0) != 0) g[1] = g[2] = NAN;
+    *g0 = g[1];
+    *g1 = g[2];
+}
+
+/* A ray u + t d (rays.py) with its bounds interval [t_in, t_out]. */
+typedef struct {
+    double vd, u0, u1, d0, d1, t_in, t_out;
+} cis_ray;
+
+/* After the ray's direction is set: nothing to prepare. */
+static void cis_ray_dir(cis_ray *ray) { (void)ray; }
+
+/* The margin at u + t d. */
+static double cis_ray_value(const cis_ray *ray, double t)
+{
+    return cis_ray_margin(ray->vd, ray->u0 + t * ray->d0, ray->u1 + t * ray->d1);
+}
+"""
+
+_GLUE_DENSE = r"""/* ---- the network: dense loops (cis_dnn2.c) in RayNet's arithmetic (rays.py).
+ * Per action c = vd w_vd + b0 and the pre-activation at u, a = (c + u0 w_id) + u1 w_iq; per
+ * ray B = d0 w_id + d1 w_iq, and tanh(a + t B) along it; the fan's points in one batch. */
+#define CIS_RAY_BIAS $ray_bias /* RayNet.b_out: output bias - (logit tau + LOGIT_MARGIN) */
+#define CIS_LAT_CHUNK $batch /* lattice points per network call */
+
+static double cis_c[CIS_DNN2_N0], cis_a[CIS_DNN2_N0]; /* of the present action */
+
+/* The DNN2 logit at o = (vd, x0, x1) (StabilityRegion.logit). */
+static double cis_logit(double vd, double x0, double x1) { return cis_dnn2_logit(vd, x0, x1); }
+
+/* cis_logit of k points at one vd (batched). */
+static void cis_logits(int k, double vd, const double *x0, const double *x1, double *z)
+{
+    cis_dnn2_logits(k, vd, x0, x1, z);
+}
+
+/* Before the ray searches of one action (RayNet.const and RayNet.pre at u). */
+static void cis_net_begin(double vd, double u0, double u1)
+{
+    cis_dnn2_const(vd, cis_c);
+    cis_dnn2_pre(cis_c, u0, u1, cis_a);
+}
+
+/* RayNet.at(RayNet.pre(c, x0, x1)): logit - (logit tau + LOGIT_MARGIN) at the vd of
+ * cis_net_begin (the vd argument is that one), no domain test. */
+static double cis_ray_margin(double vd, double x0, double x1)
+{
+    double a[CIS_DNN2_N0];
+    (void)vd;
+    cis_dnn2_pre(cis_c, x0, x1, a);
+    return cis_dnn2_at(a) + CIS_RAY_BIAS;
+}
+
+/* cis_ray_margin of k points (batched). */
+static void cis_ray_margins(int k, double vd, const double *x0, const double *x1, double *m)
+{
+    int j;
+    (void)vd;
+    cis_dnn2_at_many(k, cis_c, x0, x1, m);
+    for (j = 0; j < k; ++j) m[j] = m[j] + CIS_RAY_BIAS;
+}
+
+/* RayNet.grad at RayNet.pre(c, x0, x1): the gradient of the margin w.r.t. (id, iq). */
+static void cis_ray_grad(double vd, double x0, double x1, double *g0, double *g1)
+{
+    double a[CIS_DNN2_N0], g[2];
+    (void)vd;
+    cis_dnn2_pre(cis_c, x0, x1, a);
+    cis_dnn2_grad(a, g);
+    *g0 = g[0];
+    *g1 = g[1];
+}
+
+/* A ray u + t d (rays.py) with its bounds interval [t_in, t_out] and B = d0 w_id + d1 w_iq. */
+typedef struct {
+    double vd, u0, u1, d0, d1, t_in, t_out;
+    double B[CIS_DNN2_N0];
+} cis_ray;
+
+/* After the ray's direction is set: B (RayNet's first layer along the ray). */
+static void cis_ray_dir(cis_ray *ray) { cis_dnn2_dir(ray->d0, ray->d1, ray->B); }
+
+/* RayNet.value: the margin at u + t d, from tanh(a + t B). */
+static double cis_ray_value(const cis_ray *ray, double t)
+{
+    return cis_dnn2_ray(cis_a, ray->B, t) + CIS_RAY_BIAS;
+}
+"""
+
+_DENSE_README = """dense C loops written by cisopt (3 -> $widths -> 1, no CasADi):
+
+- the weights as `static const double` arrays, row-major: `W.T` (in x out) for the
+  values and `W` for the gradient, so that every inner loop is contiguous;
+- the affine layers sum row by row in one fixed order, in plain loops that `-O3`
+  vectorizes (AVX2 with `-march=native`) without reassociating or contracting
+  anything; a batched evaluation ($batch points: the fan's directions, the lattice)
+  equals the one-point evaluation bit for bit;
+- tanh: `cis_dnn2_tanh`, branch-free so that it vectorizes - Cephes' rational
+  approximation of tanh for |x| < 0.625 and of exp (Cody-Waite reduction) beyond, one
+  division per value; max error $tanh_ulp ulp, measured against a correctly rounded
+  tanh on 2e7 points (libm's tanh measures about 2 ulp there, numpy's 1.15).
+
+The results agree with cisopt's numpy arithmetic to round-off (its BLAS sums in another
+order).
+"""
+
+_DENSE_H = r"""/* $net.h - DNN2 as dense C loops (cisopt $version; do not edit).
+ *
+ * region sha256 $sha
+ * 3 -> $widths -> 1, tanh hidden layers, the input standardization folded into the first
+ * layer (StabilityRegion.folded_layers). Not reentrant: the batched calls use static work
+ * arrays (one call at a time).
+ */
+#ifndef CIS_DNN2_H
+#define CIS_DNN2_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define CIS_DNN2_N0 $n0 /* width of the first hidden layer */
+#define CIS_DNN2_BATCH $batch /* points per pass of the batched calls (any k is taken) */
+#define CIS_DNN2_B_OUT $b_out /* bias of the output layer */
+
+/* StabilityRegion.logit at o = (vd, id, iq). */
+double cis_dnn2_logit(double vd, double id, double iq);
+/* cis_dnn2_logit of k points (id[j], iq[j]) at one vd into out[j]. */
+void cis_dnn2_logits(int k, double vd, const double *id, const double *iq, double *out);
+
+/* RayNet (cisopt/projection/rays.py): c = vd w_vd + b0, a = (c + x0 w_id) + x1 w_iq, and
+ * along a ray B = d0 w_id + d1 w_iq. */
+void cis_dnn2_const(double vd, double c[CIS_DNN2_N0]);
+void cis_dnn2_pre(const double c[CIS_DNN2_N0], double x0, double x1, double a[CIS_DNN2_N0]);
+void cis_dnn2_dir(double d0, double d1, double B[CIS_DNN2_N0]);
+/* The last hidden layer times the output weights (the logit less CIS_DNN2_B_OUT): at the
+ * pre-activation a; at a + r B; at k points (c + x0[j] w_id) + x1[j] w_iq into out[j]. */
+double cis_dnn2_at(const double a[CIS_DNN2_N0]);
+double cis_dnn2_ray(const double a[CIS_DNN2_N0], const double B[CIS_DNN2_N0], double r);
+void cis_dnn2_at_many(int k, const double c[CIS_DNN2_N0], const double *x0, const double *x1,
+                      double *out);
+/* cis_dnn2_at(a), and the gradient of the logit w.r.t. (id, iq) into g. */
+double cis_dnn2_grad(const double a[CIS_DNN2_N0], double g[2]);
+
+/* The network's tanh, in place on x[0 .. n-1] (max error $tanh_ulp ulp; see $net.c). */
+void cis_dnn2_tanh(double *x, int n);
+
+#ifdef __cplusplus
+} /* extern "C" */
+#endif
+
+#endif /* CIS_DNN2_H */
+"""
+
+_DENSE_C = r"""/* $net.c - DNN2 as dense C loops (cisopt $version; do not edit).
+ *
+ * The network of the region with sha256
+ * $sha:
+ * 3 -> $widths -> 1, tanh hidden layers, the input standardization folded into the first
+ * layer (StabilityRegion.folded_layers). Every weight is a static const double written with
+ * Python's repr (it reads back exactly). The affine layers sum row by row in a fixed order,
+ * z = ((b + h0 W[0]) + h1 W[1]) + ..., so a batched evaluation equals the one-point
+ * evaluation bit for bit; the inner loops are contiguous and branch-free, and -O3
+ * vectorizes them (AVX2 with -march=native) without reassociating a sum or contracting a
+ * product (-ffp-contract=off): the results do not depend on the target's vector width.
+ *
+ * C99 + libm (fabs, copysign); no dynamic allocation. The batched calls use static work
+ * arrays: not reentrant.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "$net.h"
+
+#define CIS_NL $n_layers /* hidden-to-hidden affine layers */
+#define CIS_NMAX $nmax /* widest hidden layer */
+#define CIS_NLAST $nlast /* width of the last hidden layer */
+#define CIS_BATCH CIS_DNN2_BATCH
+
+/* ---- the weights */
+/* The first layer by input (the rows of W0f.T: vd, id, iq) and its bias. */
+$first_layer
+$hidden_layers
+/* The output layer's weights (its bias: CIS_DNN2_B_OUT). */
+static const double cis_w_out[CIS_NLAST] = {
+$w_out
+};
+
+/* The hidden-to-hidden layers: widths, W.T (in x out) for the values, W (out x in) for the
+ * gradient, biases. */
+static const int cis_nin[$nl_arr] = {$nin_list}, cis_nout[$nl_arr] = {$nout_list};
+static const double *const cis_wt[$nl_arr] = {$wt_list};
+static const double *const cis_wg[$nl_arr] = {$wg_list};
+static const double *const cis_bl[$nl_arr] = {$bl_list};
+
+/* ---- tanh
+ * Branch-free, so that the loop vectorizes (selects are bit masks, the argument's range is
+ * clamped with an integer compare). With y = |x|:
+ *   y < 0.625: tanh y = y + y z P(z) / Q(z), z = y^2 (Cephes tanh, S. L. Moshier);
+ *   else: 1 - 2 / (exp(2y) + 1), with exp(2y) = 2^n (Q(g^2) + g P(g^2)) / (Q(g^2) - g P(g^2)),
+ *   2y = n ln 2 + g (Cephes exp: Cody-Waite reduction, its rational), i.e.
+ *   tanh y = 1 - 2 (Q - gP) / ((2^n + 1) Q + (2^n - 1) gP); y clamped to 20 (tanh = 1 in
+ *   doubles beyond 19.1); 2^n built from the bits of y log2(e) + 1.5 2^52.
+ * One division per value. Max error $tanh_ulp ulp (the largest measured against a correctly
+ * rounded tanh on 2e7 points over [-21, 21], [-4, 4], [-1, 1] and tiny arguments; libm's
+ * tanh measures about 2 ulp there); odd exactly (tanh(-x) = -tanh(x)); tanh(+-0) = +-0;
+ * NaN in, NaN out. */
+#define CIS_TP0 -9.64399179425052238628E-1
+#define CIS_TP1 -9.92877231001918586564E1
+#define CIS_TP2 -1.61468768441708447952E3
+#define CIS_TQ0 1.12811678491632931402E2
+#define CIS_TQ1 2.23548839060100448583E3
+#define CIS_TQ2 4.84406305325125486048E3
+#define CIS_EP0 1.26177193074810590878E-4
+#define CIS_EP1 3.02994407707441961300E-2
+#define CIS_EP2 9.99999999999999999910E-1
+#define CIS_EQ0 3.00198505138664455042E-6
+#define CIS_EQ1 2.52448340349684104192E-3
+#define CIS_EQ2 2.27265548208155028766E-1
+#define CIS_EQ3 2.00000000000000000009E0
+#define CIS_LN2_HI 6.93145751953125E-1
+#define CIS_LN2_LO 1.42860682030941723212E-6
+#define CIS_LOG2E 1.4426950408889634073599
+#define CIS_SHIFT 6755399441055744.0 /* 1.5 * 2^52 */
+#define CIS_BITS_SMALL INT64_C(0x3fe4000000000000) /* 0.625 */
+#define CIS_BITS_CLAMP INT64_C(0x4034000000000000) /* 20.0 */
+#define CIS_BITS_INF INT64_C(0x7ff0000000000000)
+#define CIS_BITS_ONE UINT64_C(0x3ff0000000000000)
+
+/* a where m is all ones, b where m is zero */
+static double cis_sel(uint64_t m, double a, double b)
+{
+    uint64_t ua, ub;
+    memcpy(&ua, &a, sizeof ua);
+    memcpy(&ub, &b, sizeof ub);
+    ua = (ua & m) | (ub & ~m);
+    memcpy(&a, &ua, sizeof a);
+    return a;
+}
+
+void cis_dnn2_tanh(double *x, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        double v = x[i], y, w, kk, nd, g, gg, px, q, s, z, ps, qs, r;
+        int64_t ab; /* the bits of |x|: ordered as |x| (sign bit clear) */
+        uint64_t kb, small, nan;
+        y = fabs(v);
+        memcpy(&ab, &y, sizeof ab);
+        small = 0 - (uint64_t)(ab < CIS_BITS_SMALL);
+        nan = 0 - (uint64_t)(ab > CIS_BITS_INF);
+        ab = ab > CIS_BITS_CLAMP ? CIS_BITS_CLAMP : ab;
+        memcpy(&y, &ab, sizeof y);
+        w = 2.0 * y;
+        kk = w * CIS_LOG2E + CIS_SHIFT; /* n = round(w log2 e) in the low bits */
+        nd = kk - CIS_SHIFT;
+        g = (w - nd * CIS_LN2_HI) - nd * CIS_LN2_LO;
+        gg = g * g;
+        px = g * ((CIS_EP0 * gg + CIS_EP1) * gg + CIS_EP2);
+        q = ((CIS_EQ0 * gg + CIS_EQ1) * gg + CIS_EQ2) * gg + CIS_EQ3;
+        memcpy(&kb, &kk, sizeof kb);
+        kb = (kb << 52) + CIS_BITS_ONE; /* 2^n */
+        memcpy(&s, &kb, sizeof s);
+        z = y * y;
+        ps = (CIS_TP0 * z + CIS_TP1) * z + CIS_TP2;
+        qs = ((z + CIS_TQ0) * z + CIS_TQ1) * z + CIS_TQ2;
+        r = cis_sel(small, y * z * ps, 2.0 * (q - px))
+            / cis_sel(small, qs, (s + 1.0) * q + (s - 1.0) * px);
+        x[i] = cis_sel(nan, v, copysign(cis_sel(small, y + r, 1.0 - r), v));
+    }
+}
+
+/* ---- the loops
+ * An affine layer sums row by row, z[c] = (((b[c] + v[0] M[0][c]) + v[1] M[1][c]) + ...),
+ * four rows per pass over z (contiguous inner loops, vectorized); the batched form runs two
+ * points through each pass (each of M's rows loaded once for both), in the same order. */
+static void cis_vecmat(int nr, int nc, const double *restrict v, const double *restrict M,
+                       const double *restrict b, double *restrict z)
+{
+    int r, c;
+    for (c = 0; c < nc; ++c) z[c] = b[c];
+    for (r = 0; r + 4 <= nr; r += 4) {
+        const double *m0 = M + (size_t)r * (size_t)nc, *m1 = m0 + nc, *m2 = m1 + nc;
+        const double *m3 = m2 + nc, v0 = v[r], v1 = v[r + 1], v2 = v[r + 2], v3 = v[r + 3];
+        for (c = 0; c < nc; ++c)
+            z[c] = (((z[c] + v0 * m0[c]) + v1 * m1[c]) + v2 * m2[c]) + v3 * m3[c];
+    }
+    for (; r < nr; ++r) {
+        const double *m = M + (size_t)r * (size_t)nc, vr = v[r];
+        for (c = 0; c < nc; ++c) z[c] = z[c] + vr * m[c];
+    }
+}
+
+/* cis_vecmat of two points (va -> za, vb -> zb), bit for bit. */
+static void cis_vecmat2(int nr, int nc, const double *restrict va, const double *restrict vb,
+                        const double *restrict M, const double *restrict b,
+                        double *restrict za, double *restrict zb)
+{
+    int r, c;
+    for (c = 0; c < nc; ++c) za[c] = zb[c] = b[c];
+    for (r = 0; r + 4 <= nr; r += 4) {
+        const double *m0 = M + (size_t)r * (size_t)nc, *m1 = m0 + nc, *m2 = m1 + nc;
+        const double *m3 = m2 + nc, a0 = va[r], a1 = va[r + 1], a2 = va[r + 2];
+        const double a3 = va[r + 3], b0 = vb[r], b1 = vb[r + 1], b2 = vb[r + 2], b3 = vb[r + 3];
+        for (c = 0; c < nc; ++c) {
+            za[c] = (((za[c] + a0 * m0[c]) + a1 * m1[c]) + a2 * m2[c]) + a3 * m3[c];
+            zb[c] = (((zb[c] + b0 * m0[c]) + b1 * m1[c]) + b2 * m2[c]) + b3 * m3[c];
+        }
+    }
+    for (; r < nr; ++r) {
+        const double *m = M + (size_t)r * (size_t)nc, ar = va[r], br = vb[r];
+        for (c = 0; c < nc; ++c) {
+            za[c] = za[c] + ar * m[c];
+            zb[c] = zb[c] + br * m[c];
+        }
+    }
+}
+
+/* sum_i x[i] y[i] in a fixed order that vectorizes: 16 strided partial sums, then a tree. */
+static double cis_dot(int n, const double *restrict x, const double *restrict y)
+{
+    double t[16], s;
+    int i, c, n16 = n - n % 16;
+    for (c = 0; c < 16; ++c) t[c] = 0.0;
+    for (i = 0; i < n16; i += 16)
+        for (c = 0; c < 16; ++c) t[c] = t[c] + x[i + c] * y[i + c];
+    for (c = 0; c < 4; ++c) t[c] = (t[c] + t[c + 4]) + (t[c + 8] + t[c + 12]);
+    s = (t[0] + t[1]) + (t[2] + t[3]);
+    for (i = n16; i < n; ++i) s = s + x[i] * y[i];
+    return s;
+}
+
+static const double cis_zeros[CIS_NMAX]; /* the gradient's layers have no bias */
+
+/* The hidden layers from the first layer's pre-activation in h (overwritten; h and z hold
+ * CIS_NMAX values), and the last layer times the output weights. */
+static double cis_forward(double *h, double *z)
+{
+    int l;
+    cis_dnn2_tanh(h, CIS_DNN2_N0);
+    for (l = 0; l < CIS_NL; ++l) {
+        double *t;
+        cis_vecmat(cis_nin[l], cis_nout[l], h, cis_wt[l], cis_bl[l], z);
+        cis_dnn2_tanh(z, cis_nout[l]);
+        t = h;
+        h = z;
+        z = t;
+    }
+    return cis_dot(CIS_NLAST, h, cis_w_out);
+}
+
+/* Work arrays of the batched calls: CIS_BATCH rows of CIS_NMAX. */
+static double cis_bh[CIS_BATCH * CIS_NMAX], cis_bz[CIS_BATCH * CIS_NMAX];
+
+/* cis_forward of the k <= CIS_BATCH rows of cis_bh (bit for bit), into out. */
+static void cis_forward_many(int k, double *out)
+{
+    double *h = cis_bh, *z = cis_bz, *t;
+    int l, j;
+    if (CIS_DNN2_N0 == CIS_NMAX) /* the rows are contiguous: one call */
+        cis_dnn2_tanh(h, k * CIS_NMAX);
+    else
+        for (j = 0; j < k; ++j) cis_dnn2_tanh(h + j * CIS_NMAX, CIS_DNN2_N0);
+    for (l = 0; l < CIS_NL; ++l) {
+        const int ni = cis_nin[l], no = cis_nout[l];
+        for (j = 0; j + 2 <= k; j += 2)
+            cis_vecmat2(ni, no, h + j * CIS_NMAX, h + (j + 1) * CIS_NMAX, cis_wt[l], cis_bl[l],
+                        z + j * CIS_NMAX, z + (j + 1) * CIS_NMAX);
+        if (j < k) cis_vecmat(ni, no, h + j * CIS_NMAX, cis_wt[l], cis_bl[l], z + j * CIS_NMAX);
+        if (no == CIS_NMAX)
+            cis_dnn2_tanh(z, k * CIS_NMAX);
+        else
+            for (j = 0; j < k; ++j) cis_dnn2_tanh(z + j * CIS_NMAX, no);
+        t = h;
+        h = z;
+        z = t;
+    }
+    for (j = 0; j < k; ++j) out[j] = cis_dot(CIS_NLAST, h + j * CIS_NMAX, cis_w_out);
+}
+
+/* ---- the API (see $net.h) */
+double cis_dnn2_logit(double vd, double id, double iq)
+{
+    double h[CIS_NMAX], z[CIS_NMAX];
+    int i;
+    for (i = 0; i < CIS_DNN2_N0; ++i)
+        h[i] = ((vd * cis_w_vd[i] + id * cis_w_id[i]) + iq * cis_w_iq[i]) + cis_b0[i];
+    return cis_forward(h, z) + CIS_DNN2_B_OUT;
+}
+
+void cis_dnn2_logits(int k, double vd, const double *id, const double *iq, double *out)
+{
+    int i, j, m;
+    for (; k > 0; k -= m, id += m, iq += m, out += m) {
+        m = k < CIS_BATCH ? k : CIS_BATCH;
+        for (j = 0; j < m; ++j) {
+            double *h = cis_bh + j * CIS_NMAX;
+            for (i = 0; i < CIS_DNN2_N0; ++i)
+                h[i] = ((vd * cis_w_vd[i] + id[j] * cis_w_id[i]) + iq[j] * cis_w_iq[i])
+                       + cis_b0[i];
+        }
+        cis_forward_many(m, out);
+        for (j = 0; j < m; ++j) out[j] = out[j] + CIS_DNN2_B_OUT;
+    }
+}
+
+void cis_dnn2_const(double vd, double c[CIS_DNN2_N0])
+{
+    int i;
+    for (i = 0; i < CIS_DNN2_N0; ++i) c[i] = vd * cis_w_vd[i] + cis_b0[i];
+}
+
+void cis_dnn2_pre(const double c[CIS_DNN2_N0], double x0, double x1, double a[CIS_DNN2_N0])
+{
+    int i;
+    for (i = 0; i < CIS_DNN2_N0; ++i) a[i] = (c[i] + x0 * cis_w_id[i]) + x1 * cis_w_iq[i];
+}
+
+void cis_dnn2_dir(double d0, double d1, double B[CIS_DNN2_N0])
+{
+    int i;
+    for (i = 0; i < CIS_DNN2_N0; ++i) B[i] = d0 * cis_w_id[i] + d1 * cis_w_iq[i];
+}
+
+double cis_dnn2_at(const double a[CIS_DNN2_N0])
+{
+    double h[CIS_NMAX], z[CIS_NMAX];
+    memcpy(h, a, sizeof(double) * CIS_DNN2_N0);
+    return cis_forward(h, z);
+}
+
+double cis_dnn2_ray(const double a[CIS_DNN2_N0], const double B[CIS_DNN2_N0], double r)
+{
+    double h[CIS_NMAX], z[CIS_NMAX];
+    int i;
+    for (i = 0; i < CIS_DNN2_N0; ++i) h[i] = a[i] + r * B[i];
+    return cis_forward(h, z);
+}
+
+void cis_dnn2_at_many(int k, const double c[CIS_DNN2_N0], const double *x0, const double *x1,
+                      double *out)
+{
+    int i, j, m;
+    for (; k > 0; k -= m, x0 += m, x1 += m, out += m) {
+        m = k < CIS_BATCH ? k : CIS_BATCH;
+        for (j = 0; j < m; ++j) {
+            double *h = cis_bh + j * CIS_NMAX;
+            for (i = 0; i < CIS_DNN2_N0; ++i)
+                h[i] = (c[i] + x0[j] * cis_w_id[i]) + x1[j] * cis_w_iq[i];
+        }
+        cis_forward_many(m, out);
+    }
+}
+
+double cis_dnn2_grad(const double a[CIS_DNN2_N0], double g[2])
+{
+    double hs[CIS_NL + 1][CIS_NMAX], gb[CIS_NMAX], gz[CIS_NMAX], val;
+    int l, c;
+    memcpy(hs[0], a, sizeof(double) * CIS_DNN2_N0);
+    cis_dnn2_tanh(hs[0], CIS_DNN2_N0);
+    for (l = 0; l < CIS_NL; ++l) {
+        cis_vecmat(cis_nin[l], cis_nout[l], hs[l], cis_wt[l], cis_bl[l], hs[l + 1]);
+        cis_dnn2_tanh(hs[l + 1], cis_nout[l]);
+    }
+    val = cis_dot(CIS_NLAST, hs[CIS_NL], cis_w_out);
+    /* RayNet.grad: g = w_out (1 - h^2), then g = (W.T g) (1 - h^2) layer by layer */
+    for (c = 0; c < CIS_NLAST; ++c) gb[c] = cis_w_out[c] * (1.0 - hs[CIS_NL][c] * hs[CIS_NL][c]);
+    for (l = CIS_NL - 1; l >= 0; --l) {
+        const int ni = cis_nin[l];
+        cis_vecmat(cis_nout[l], ni, gb, cis_wg[l], cis_zeros, gz);
+        for (c = 0; c < ni; ++c) gb[c] = gz[c] * (1.0 - hs[l][c] * hs[l][c]);
+    }
+    g[0] = cis_dot(CIS_DNN2_N0, gb, cis_w_id);
+    g[1] = cis_dot(CIS_DNN2_N0, gb, cis_w_iq);
+    return val;
+}
+"""
+
+
+def _c_array(values: np.ndarray, indent: str = "    ", per_line: int = 4) -> str:
+    """Doubles as the body of a C initializer, ``per_line`` a line, exact (``repr``)."""
+    v = [_c(x) for x in np.asarray(values, dtype=float).ravel().tolist()]
+    return ",\n".join(indent + ", ".join(v[k:k + per_line]) for k in range(0, len(v), per_line))
+
+
+def _c_matrix(name: str, m: np.ndarray) -> str:
+    """``static const double name[rows][cols]``, row by row."""
+    rows = ",\n".join("    {\n" + _c_array(r, "        ") + "\n    }" for r in np.asarray(m))
+    return f"static const double {name}[{m.shape[0]}][{m.shape[1]}] = {{\n{rows}\n}};"
+
+
+def _dense_network(region: Any, p: BisectionProjector) -> dict[str, Any]:
+    """The substitutions of the dense network's C (:data:`_DENSE_C`, :data:`_DENSE_H`)."""
+    (W0T, b0), *rest = region.folded_layers()
+    hidden, (WoT, bo) = rest[:-1], rest[-1]
+    widths = [int(W0T.shape[1])] + [int(WT.shape[1]) for WT, _ in hidden]
+    first = "\n".join(
+        f"static const double {name}[CIS_DNN2_N0] = {{\n{_c_array(v)}\n}};"
+        for name, v in (("cis_w_vd", W0T[0]), ("cis_w_id", W0T[1]), ("cis_w_iq", W0T[2]),
+                        ("cis_b0", b0)))
+    layers = []
+    for k, (WT, b) in enumerate(hidden, start=1):
+        layers += [f"/* Hidden layer {k}: W.T ({WT.shape[0]} x {WT.shape[1]}), W, bias. */",
+                   _c_matrix(f"cis_wt{k}", WT), _c_matrix(f"cis_w{k}", WT.T),
+                   f"static const double cis_b{k}[{b.size}] = {{\n{_c_array(b)}\n}};"]
+    n = len(hidden)
+    ks = range(1, n + 1)
+
+    def lst(fmt: str, empty: str) -> str:
+        return ", ".join(fmt.format(k=k) for k in ks) if n else empty
+
+    subs = {
+        "widths": " -> ".join(map(str, widths)), "n0": str(widths[0]), "batch": str(_BATCH),
+        "b_out": _c(bo[0]), "tanh_ulp": str(TANH_MAX_ULP), "n_layers": str(n),
+        "nmax": str(max(widths)), "nlast": str(widths[-1]), "first_layer": first,
+        "hidden_layers": "\n".join(layers), "w_out": _c_array(WoT[:, 0]),
+        "nl_arr": str(max(n, 1)),
+        "nin_list": ", ".join(str(int(WT.shape[0])) for WT, _ in hidden) if n else "0",
+        "nout_list": ", ".join(str(int(WT.shape[1])) for WT, _ in hidden) if n else "0",
+        "wt_list": lst("&cis_wt{k}[0][0]", "0"), "wg_list": lst("&cis_w{k}[0][0]", "0"),
+        "bl_list": lst("cis_b{k}", "0"),
+    }
+    return {"subs": subs, "widths": widths}
