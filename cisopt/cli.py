@@ -23,6 +23,10 @@ from typing import Any, NoReturn
 import numpy as np
 
 from cisopt.errors import CisoptError, InputFileError, InvalidParameterError
+from cisopt.progress import Progress, heartbeat
+from cisopt.progress import configure as _configure_output
+from cisopt.progress import info as _info
+from cisopt.progress import logger as _log
 from cisopt.validate import (
     finite_in_range,
     input_file,
@@ -32,6 +36,7 @@ from cisopt.validate import (
     output_file,
     parse_float,
     parse_int,
+    plain_text,
 )
 
 __all__ = ["main", "read_operating_points", "build_parser"]
@@ -292,6 +297,15 @@ def _exact(x: Any) -> str:
     return str(x)
 
 
+def _json_value(x: Any) -> Any:
+    """:func:`_json_number` through dicts, lists and tuples (keys as text)."""
+    if isinstance(x, dict):
+        return {str(k): _json_value(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_value(v) for v in x]
+    return None if x is None else _json_number(x)
+
+
 def _json_number(x: Any) -> Any:
     """A JSON value: numbers as numbers (floats exactly, non-finite as null), text as text."""
     if isinstance(x, (bool, np.bool_)):
@@ -303,25 +317,8 @@ def _json_number(x: Any) -> Any:
     return str(x)
 
 
-class _Progress:
-    """A minimal progress bar on stderr (silent when stderr is not a terminal)."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int) -> None:
-        frac = done / max(total, 1)
-        bar = "#" * int(30 * frac)
-        line = f"\r{self.label} [{bar:<30}] {done}/{total} {time.perf_counter() - self.t0:.1f}s"
-        if self.tty:
-            sys.stderr.write(line)
-            if done >= total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-        elif done >= total:
-            sys.stderr.write(line.lstrip("\r") + "\n")
+#: The progress callback of every verb (tqdm with ETA on a terminal, plain lines otherwise).
+_Progress = Progress
 
 
 # ------------------------------------------------------------------ verbs
@@ -484,8 +481,8 @@ def _cmd_label(args: argparse.Namespace) -> int:
         )
         n_st = int(res.stable.sum())
         by = args.method if requirement is None else f"{args.method} ({requirement.describe()})"
-        print(f"labelled {len(rows)} points by {by}: {n_st} stable, "
-              f"{len(rows) - n_st} unstable -> {out}", file=sys.stderr)
+        _info(f"labelled {len(rows)} points by {by}: {n_st} stable, "
+              f"{len(rows) - n_st} unstable -> {out}")
     return 0
 
 
@@ -521,8 +518,8 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     _check_grid(grid)
     ops = grid.operating_points()
     f = grid.frequencies()
-    print(f"scan: {ops.shape[0]} operating points x {f.size} frequencies "
-          f"(grid {args.grid}: {grid.to_dict()})", file=sys.stderr)
+    _info(f"scan: {ops.shape[0]} operating points x {f.size} frequencies "
+          f"(grid {args.grid}: {grid.to_dict()})")
     requirement = _requirement_from_args(args)
     t0 = time.perf_counter()
     manifest = build_manifest(kind="scan", config=scan_config(grid, params, args.impedance,
@@ -535,11 +532,9 @@ def _cmd_scan(args: argparse.Namespace) -> int:
     # the GNC judges plain stability: compare it with the plain eigenvalue labels
     agree = float(((res.margin_eigen > 0.0) == res.stable_gnc).mean())
     by = "" if requirement is None else f" with {requirement.describe()}"
-    print(
+    _info(
         f"wrote {path}: {res.ops.shape[0]} points ({n_st} stable{by} by eigenvalues, "
-        f"GNC agreement {100 * agree:.2f} %) in {time.perf_counter() - t0:.1f} s",
-        file=sys.stderr,
-    )
+        f"GNC agreement {100 * agree:.2f} %) in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
@@ -570,17 +565,26 @@ def _cmd_train_region(args: argparse.Namespace) -> int:
         train = train_adaptive_region
     else:
         train = train_region
-    region = train(
-        cfg, params,
-        log=lambda m: print(m, file=sys.stderr),
-        progress_factory=_Progress,
-    )
+    # the labels, the calibration of tau, the falsification and the evaluation report no
+    # progress: a heartbeat says what runs and for how long between the bars
+    with heartbeat("train-region", "labels" if not cfg.train_dnn1 else "scan") as hb:
+        def bar(label: str) -> Progress:
+            hb.phase = label
+            return Progress(label, on_done=lambda: setattr(
+                hb, "phase", _TRAIN_REGION_NEXT.get(label, f"after {label}")))
+
+        region = train(cfg, params, log=_info, progress_factory=bar)
     region.metadata["manifest"] = build_manifest(kind="region", config=cfg.to_dict(),
                                                  seed=cfg.seed)
     region.save(out)
     _print_region_metrics(region)
-    print(f"wrote {out} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    _info(f"wrote {out} in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+#: What train-region runs after each of its progress bars (the heartbeat's text).
+_TRAIN_REGION_NEXT = {"scan": "DNN1", "DNN1": "labels", "labels": "DNN2",
+                      "DNN2": "calibration of tau, falsification and evaluation"}
 
 
 def _print_region_metrics(region) -> None:
@@ -625,7 +629,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
             projections = slice_projections(region, args.vd, args.projections or None)
         path = plot_slices(region, args.plot, args.vd, scan_ops=scan_ops,
                            projections=projections)
-        print(f"wrote {path}", file=sys.stderr)
+        _info(f"wrote {path}")
     if args.margin is not None:
         from cisopt.model import GroundTruth, StabilityRequirement
         from cisopt.region import RegionTrainConfig, evaluation_set
@@ -652,7 +656,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
             if path.is_file() and str(path) != str(args.model or ""):
                 regions[kind] = load_region(path)
         path = plot_grid_dependence(args.grid_plot, region.params, regions=regions)
-        print(f"wrote {path}", file=sys.stderr)
+        _info(f"wrote {path}")
     if args.certificate:
         from cisopt.region import Certificate, load_default_certificate, region_vs_certificate
 
@@ -670,7 +674,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
             from cisopt.region.plot import plot_certificate_slices
 
             path = plot_certificate_slices(cert, args.cert_plot, args.vd, region=region)
-            print(f"wrote {path}", file=sys.stderr)
+            _info(f"wrote {path}")
     if args.roc:
         from cisopt.region import RegionTrainConfig, evaluation_set
         from cisopt.region.plot import plot_roc_pr
@@ -678,7 +682,7 @@ def _cmd_region(args: argparse.Namespace) -> int:
         cfg = RegionTrainConfig.from_dict(region.metadata.get("config", {}))
         ops, truth = evaluation_set(cfg, region.params)
         path = plot_roc_pr(truth.stable, region.probability(ops), args.roc, tau=region.tau)
-        print(f"wrote {path}", file=sys.stderr)
+        _info(f"wrote {path}")
     return 0
 
 
@@ -698,9 +702,8 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         raise InvalidParameterError(f"--vd-range must lie above 0 V; got {dom[0][0]}")
     min_width = (args.min_width_vd, args.min_width, args.min_width)
     label = args.system + (f" {' '.join(args.param)}" if args.param else "")
-    print(f"certify: system {label}, margin {args.margin} 1/s over vd {dom[0]} V, "
-          f"id {dom[1]} A, iq {dom[2]} A; cells down to {min_width[0]} V x {min_width[1]} A",
-          file=sys.stderr)
+    _info(f"certify: system {label}, margin {args.margin} 1/s over vd {dom[0]} V, "
+          f"id {dom[1]} A, iq {dom[2]} A; cells down to {min_width[0]} V x {min_width[1]} A")
     t0 = time.perf_counter()
     cert = certify_region(params, sigma=args.margin, domain=dom, min_width=min_width,
                           verify=not args.no_verify, backend=args.backend,
@@ -724,8 +727,8 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         "domain": dom, "min_width": min_width, "verified": not args.no_verify,
         "backend": args.backend, "sha256": sha, "shares": sh, "true_stable_share": truth}))
     size = Path(args.output).stat().st_size
-    print(f"wrote {args.output}: {cert.n_cells} cells ({cert.boxes_lo.shape[0]} merged stable "
-          f"boxes), {size / 1e6:.1f} MB, in {seconds:.0f} s", file=sys.stderr)
+    _info(f"wrote {args.output}: {cert.n_cells} cells ({cert.boxes_lo.shape[0]} merged stable "
+          f"boxes), {size / 1e6:.1f} MB, in {seconds:.0f} s")
     print(f"certified stable {100 * sh['stable']:.2f} %, certified unstable "
           f"{100 * sh['unstable']:.2f} %, unknown {100 * sh['unknown']:.2f} % of the box")
     if truth is not None:
@@ -733,7 +736,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
               f"{100 * truth:.2f} %: certified / true stable = "
               f"{100 * sh['stable'] / truth:.1f} %")
     if args.no_verify:
-        print("--no-verify: float64 verdicts only, not a proof", file=sys.stderr)
+        _log.warning("--no-verify: float64 verdicts only, not a proof")
     return 0
 
 
@@ -802,8 +805,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         args.methods = [m for m in PROJECTORS
                         if shipped or PROJECTORS[m].guarantee is not Guarantee.CERTIFIED]
         if not shipped:
-            print("no certificate is shipped for these parameters: the certified projectors "
-                  "are left out (cisopt certify makes one)", file=sys.stderr)
+            _info("no certificate is shipped for these parameters: the certified projectors "
+                  "are left out (cisopt certify makes one)")
     t0 = time.perf_counter()
     rows = bench_projection(n=args.n, seed=args.seed, methods=tuple(args.methods),
                             oracle_n=args.oracle_n, region=region,
@@ -915,9 +918,9 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
             print(f"| {r['seed']} | {r['episodes']} | {r['train_seconds']:.0f} | "
                   f"{r['truly_unstable_steps']} | {r['collapses']} | "
                   f"{r['last10_return']:.3f} | {r['last10_max_abs_df']:.3f} |" + tail)
-        print(f"wrote {len(res)} runs to {args.output}/seed-<k>/ (policy.npz: what compare "
+        _info(f"wrote {len(res)} runs to {args.output}/seed-<k>/ (policy.npz: what compare "
               f"loads; model.zip, training_log.csv, manifest.json) in "
-              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
+              f"{time.perf_counter() - t0:.1f} s")
         return 0
     model, rows = train_agent(cfg, args.output, progress=_Progress("steps"))
     last = rows[-10:]
@@ -932,9 +935,8 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
             print(f"cost (own region model and limits): last {len(last)} episodes "
                   f"{np.mean([r['cost'] for r in last]):.2f} per episode (budget "
                   f"{cfg.cost_limit:g}); final lambda {model.lagrange_multiplier:.4g}")
-    print(f"wrote {args.output}/policy.npz (the actor: what compare loads), model.zip, "
-          f"training_log.csv, manifest.json in {time.perf_counter() - t0:.1f} s",
-          file=sys.stderr)
+    _info(f"wrote {args.output}/policy.npz (the actor: what compare loads), model.zip, "
+          f"training_log.csv, manifest.json in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
@@ -977,18 +979,23 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             if args.agent_seeds is not None else None)
     if args.no_figures:
         cfg = with_overrides(cfg, figures=False)
-    print(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
+    _info(f"compare: {len(cfg.controllers)} controllers x {cfg.episodes} episodes of "
           f"{cfg.episode_steps} steps (seeds {cfg.seed}-{cfg.seed + cfg.episodes - 1}), "
-          f"scenario {cfg.scenario}, backend {cfg.backend}", file=sys.stderr)
+          f"scenario {cfg.scenario}, backend {cfg.backend}")
     t0 = time.perf_counter()
-    res = compare(cfg, progress=_Progress("episodes"))
-    files = res.save(args.output)
-    print(res.table())
-    for note in res.notes():
-        print(f"note: {note}")
-    print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
-          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
-          file=sys.stderr)
+    res = compare(cfg, progress=Progress("episodes"))
+    with heartbeat("compare", "writing the results" + (" and the figures" if cfg.figures
+                                                       else "")):
+        files = res.save(args.output)
+    print(res.table(args.format))
+    if args.format in ("table", "markdown"):
+        for note in res.notes():
+            print(f"note: {note}")
+    else:  # csv and json stay parseable: the notes go to stderr (json has them too)
+        for note in res.notes():
+            _info(f"note: {note}")
+    _info(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
+          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)")
     return 0
 
 
@@ -1018,20 +1025,95 @@ def _cmd_compare_projectors(args: argparse.Namespace) -> int:
                             ("system", args.system), ("scenario", args.scenario),
                             ("region", args.model), ("tol", args.tol)) if v is not None}
     n_ep = sizes.get("episodes", 20)
-    print(f"compare-projectors: {args.reference} decides what executes; "
+    _info(f"compare-projectors: {args.reference} decides what executes; "
           f"{', '.join(projectors)} project its raw actions counterfactually; {n_ep} episodes "
-          f"of {sizes.get('episode_steps', 50)} steps (seeds from {kw.get('seed', 1000)})",
-          file=sys.stderr)
+          f"of {sizes.get('episode_steps', 50)} steps (seeds from {kw.get('seed', 1000)})")
     t0 = time.perf_counter()
     with _as_options(_COMPARE_PROJECTORS_OPTIONS):
         res = counterfactual(args.reference, projectors, **sizes, **kw,
-                             progress=_Progress("episodes"))
+                             progress=Progress("episodes"))
     files = res.save(args.output)
-    print(res.table())
-    print(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
-          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)",
-          file=sys.stderr)
+    print(_counterfactual_text(res, args.format))
+    _info(f"wrote {len(files)} files to {args.output}/ ({', '.join(f.name for f in files)}); "
+          f"wall time {time.perf_counter() - t0:.1f} s (episodes {res.wall_time:.1f} s)")
     return 0
+
+
+def _counterfactual_text(res, fmt: str) -> str:
+    """compare-projectors' tables in ``--format`` (markdown: ``res.table()``)."""
+    if fmt == "markdown":
+        return res.table()
+    if fmt == "table":
+        return _markdown_to_text(res.table())
+    if fmt == "json":
+        return json.dumps(_json_value({"summary": res.summary,
+                                       "disagreement": res.disagreement}),
+                          indent=2, allow_nan=False)
+    fh = io.StringIO()
+    w = csv.DictWriter(fh, fieldnames=list(res.summary[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(res.summary)
+    return fh.getvalue().rstrip("\n")
+
+
+#: What ``--format`` prints (those of ``CompareResult.table``).
+_FORMATS = ("table", "markdown", "csv", "json")
+
+
+def _md_cells(line: str) -> list[str]:
+    """The cells of one Markdown table row (a backslash-escaped pipe is a pipe in a cell)."""
+    cells, cur, k, body = [], [], 0, line.strip()[1:]
+    while k < len(body):
+        if body.startswith("\\|", k):
+            cur.append("|")
+            k += 2
+        elif body[k] == "|":
+            cells.append("".join(cur).strip())
+            cur = []
+            k += 1
+        else:
+            cur.append(body[k])
+            k += 1
+    return cells
+
+
+def _markdown_to_text(text: str) -> str:
+    """Every Markdown table of ``text`` as a fixed-width table; other lines as they are.
+
+    For a terminal: no escaped pipes, columns aligned. Wide tables stay wide
+    (one column per Markdown column); ``compare``'s ``--format table`` picks
+    the key columns of its summary instead.
+    """
+    out: list[str] = []
+    block: list[str] = []
+
+    def flush() -> None:
+        if block:
+            rows = [_md_cells(b) for b in block if not set(b.strip()) <= set("|-: ")]
+            widths = [max(len(r[k]) if k < len(r) else 0 for r in rows)
+                      for k in range(len(rows[0]))]
+            for k, r in enumerate(rows):
+                out.append("  ".join(x.ljust(w) for x, w in zip(r, widths, strict=False)).rstrip())
+                if k == 0:
+                    out.append("  ".join("-" * w for w in widths))
+            block.clear()
+
+    for line in text.splitlines():
+        if line.lstrip().startswith("|"):
+            block.append(line)
+            continue
+        flush()
+        out.append(line)
+    flush()
+    return "\n".join(out)
+
+
+def _add_format_option(p: argparse.ArgumentParser, what: str, *, default: str = "table",
+                       table: str = "fixed-width, the key columns") -> None:
+    p.add_argument("--format", choices=_FORMATS, default=default,
+                   help=f"how {what} prints on stdout (default {default}): table ({table}), "
+                   "markdown (every column, the README's tables), csv or json (the whole "
+                   "summary; non-finite numbers as null)")
 
 
 def _growth_text(rate: float, seconds: float) -> str:
@@ -1069,7 +1151,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         write_sidecar(args.plot, build_manifest(kind="simulation", config={
             "op": op, "seconds": args.seconds, "kick": args.kick, "angle_kick": args.angle_kick,
             "params": params.to_dict()}))
-        print(f"wrote {args.plot}", file=sys.stderr)
+        _info(f"wrote {args.plot}")
     return 0
 
 
@@ -1117,6 +1199,7 @@ def _parser_compare(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
     _add_backend_options(p, default=None, jobs_default=None)
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_format_option(p, "the summary")
     _add_system_option(p, default=None)
     _add_model_option(p)
     p.set_defaults(func=_cmd_compare)
@@ -1155,6 +1238,8 @@ def _parser_compare_projectors(sub) -> None:
                    help="output folder (default ./compare-projectors-results)")
     p.add_argument("--quick", action="store_true", help="a small run: 2 episodes of 10 steps")
     _add_backend_options(p, default=None, jobs_default=None)
+    _add_format_option(p, "the per-projector and disagreement tables", default="markdown",
+                       table="fixed-width, every column: wide")
     _add_system_option(p, default=None)
     _add_model_option(p)
     p.set_defaults(func=_cmd_compare_projectors)
@@ -1452,8 +1537,8 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     if args.no_compile:
         return 0
     if find_c_compiler() is None:
-        print("no C compiler (cc, gcc or clang) on PATH: not built (run make in the directory "
-              "where one is)", file=sys.stderr)
+        _log.warning("no C compiler (cc, gcc or clang) on PATH: not built (run make in the "
+                     "directory where one is)")
         return 0
     harness = compile_c(exp)
     print(f"built {harness} (reads 'P Q vd [soc]' lines, writes 'P Q status'; --bench N "
@@ -1557,6 +1642,7 @@ def build_parser() -> argparse.ArgumentParser:
         "projections, agents and the benchmark.",
     )
     parser.add_argument("--version", action="version", version=f"cisopt {__version__}")
+    _add_verbosity_options(parser, default=0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for add in (_parser_compare, _parser_compare_projectors,  # compare-projectors: beside it
@@ -1564,7 +1650,29 @@ def build_parser() -> argparse.ArgumentParser:
                 _parser_certify, _parser_train_region, _parser_region, _parser_project,
                 _parser_train_agent, _parser_bench, _parser_export_c):
         add(sub)
+    for verb in _leaf_parsers(parser):  # -v/-q after the verb too (cisopt compare -q)
+        _add_verbosity_options(verb, default=argparse.SUPPRESS)
     return parser
+
+
+def _add_verbosity_options(p: argparse.ArgumentParser, *, default: Any) -> None:
+    """``-v/--verbose`` and ``-q/--quiet`` (one ``verbosity``: 1, -1; the last given wins)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-v", "--verbose", dest="verbosity", action="store_const", const=1,
+                   default=default, help="also show the library's debug log (logger cisopt)")
+    g.add_argument("-q", "--quiet", dest="verbosity", action="store_const", const=-1,
+                   default=default, help="no progress and no informational lines on stderr "
+                   "(warnings, errors and the results on stdout stay)")
+
+
+def _leaf_parsers(p: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+    """The parsers of the verbs (``bench projection``, not ``bench``)."""
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):
+                subs = [a for a in child._actions
+                        if isinstance(a, argparse._SubParsersAction)]
+                yield from (_leaf_parsers(child) if subs else (child,))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1586,10 +1694,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         raise
     verb = " ".join(v for v in (args.command, getattr(args, "bench", None)) if v)
+    _configure_output(getattr(args, "verbosity", 0))
     try:
         return int(args.func(args))
     except CisoptError as exc:
-        print(f"cisopt {verb}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"cisopt {verb}: error: {plain_text(_one_line(exc))}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system failed after the checks (disk full, ...)
         where = f": {exc.filename}" if exc.filename else ""

@@ -28,6 +28,7 @@ from cisopt.errors import InputFileError, InvalidParameterError, did_you_mean
 
 __all__ = [
     "show",
+    "plain_text",
     "float_range_text",
     "parse_float",
     "parse_int",
@@ -52,8 +53,25 @@ _INTEGER = re.compile(r"[+-]?\d+")
 _SEED_PART = re.compile(r"(\d+)(?:\s*-\s*(\d+))?")
 
 
+def _plain(value: Any) -> Any:
+    """A numpy scalar or array as the Python value it holds (``np.float64(-3.0)`` -> ``-3.0``)."""
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(v) for v in value) if type(value) in (list, tuple) \
+            else [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {_plain(k): _plain(v) for k, v in value.items()}
+    return value
+
+
 def show(value: Any) -> str:
-    """``value`` as a refusal message shows it (``1e+300``, ``nan``, ``'big'``, ``True``)."""
+    """``value`` as a refusal message shows it (``1e+300``, ``nan``, ``'big'``, ``True``).
+
+    Numpy values show as the plain Python values they hold, inside lists,
+    tuples and dicts too: ``-3.0``, not numpy 2's ``np.float64(-3.0)``.
+    """
+    value = _plain(value)
     if isinstance(value, bool):
         return repr(value)
     if isinstance(value, numbers.Integral):
@@ -61,6 +79,21 @@ def show(value: Any) -> str:
     if isinstance(value, numbers.Real):
         return repr(float(value))
     return repr(value)
+
+
+# numpy 2's scalar reprs: np.float64(-3.0), np.int64(3), np.str_('a'), np.True_
+_NUMPY_REPR = re.compile(r"\bnp\.(?:float|int|uint|complex|bool|str|bytes|longdouble|"
+                         r"clongdouble|datetime64|timedelta64)\w*\(([^()]*)\)")
+_NUMPY_BOOL = re.compile(r"\bnp\.(True|False)_")
+
+
+def plain_text(message: str) -> str:
+    """``message`` with numpy 2's scalar reprs as plain values (``np.float64(-3.0)`` -> ``-3.0``).
+
+    The command line passes every error message through it, so that a value
+    formatted with ``{x!r}`` anywhere in the library reads as the value.
+    """
+    return _NUMPY_BOOL.sub(r"\1", _NUMPY_REPR.sub(r"\1", str(message)))
 
 
 def _bound(x: float) -> str:

@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import numpy as np
 import pytest
+
+# the compiled bisection backend's cache (cisopt.projection.cbackend): one per test run, so
+# the tests never write into the user's ~/.cache; worker processes inherit it
+os.environ.setdefault("CISOPT_CACHE", tempfile.mkdtemp(prefix="cisopt-test-cache-"))
 
 
 @pytest.fixture(scope="session")

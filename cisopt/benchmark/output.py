@@ -9,6 +9,7 @@ within-step traces and the provenance; :meth:`CompareResult.save` writes
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -22,11 +23,40 @@ from cisopt.benchmark.summary import (
     CSV_COLUMNS,
     cross_table,
     differences_table,
+    fixed_width,
     markdown_table,
+    text_cross_table,
+    text_differences_table,
+    text_table,
 )
 from cisopt.manifest import json_default
 
-__all__ = ["CompareResult"]
+__all__ = ["CompareResult", "FORMATS", "json_safe"]
+
+#: What :meth:`CompareResult.table` prints (``cisopt compare --format``).
+FORMATS = ("table", "markdown", "csv", "json")
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with plain JSON types only: numbers as numbers, NaN and +-inf as None (null).
+
+    JSON has no NaN or infinity; ``null`` stands for any non-finite number
+    (a true margin of ``-inf``, a collapse, is counted in ``voltage_collapses``).
+    Numpy scalars and arrays become Python numbers and lists, tuples lists.
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return json_safe(json_default(obj))
 
 
 @dataclass
@@ -72,13 +102,40 @@ class CompareResult:
                 out.append(f"{name}: {len(bad)} of {len(st)} episodes not solved ({bad[0]})")
         return out
 
-    def table(self) -> str:
-        """The summary as a Markdown table (what the CLI prints).
+    def table(self, format: str = "markdown") -> str:
+        """The summary as the CLI prints it: ``markdown`` (default), ``table``, ``csv``, ``json``.
 
-        With a filter that estimates the grid, a second table: the mean
-        absolute error of its ``Lg`` estimate and the share of steps whose
-        interval held the true ``Lg``.
+        ``markdown`` is the README's table; with crossed controllers, an agents
+        x filters table; with differences, their table; with a filter that
+        estimates the grid, a table of the mean absolute error of its ``Lg``
+        estimate and the share of steps whose interval held the true ``Lg``.
+        ``table`` shows the same tables fixed-width with the key columns of
+        the summary (:func:`~cisopt.benchmark.summary.text_table`). ``csv`` is
+        the whole summary (``summary.csv``); ``json`` the summary, the
+        differences and the notes, numbers as JSON numbers and non-finite
+        numbers as ``null`` (:func:`json_safe`).
         """
+        if format == "markdown":
+            return self._markdown()
+        if format == "table":
+            return self._text()
+        if format == "csv":
+            fh = io.StringIO()
+            w = csv.DictWriter(fh, fieldnames=list(self.summary[0]), lineterminator="\n")
+            w.writeheader()
+            w.writerows(self.summary)
+            return fh.getvalue().rstrip("\n")
+        if format == "json":
+            return json.dumps(json_safe({"summary": self.summary,
+                                         "differences": self.differences,
+                                         "notes": self.notes()}), indent=2, allow_nan=False)
+        raise ValueError(f"format must be one of {', '.join(FORMATS)}; got {format!r}")
+
+    def _estimates(self) -> list[dict[str, Any]]:
+        return [s for s in self.summary
+                if math.isfinite(s.get("estimate_abs_err_mh", math.nan))]
+
+    def _markdown(self) -> str:
         text = markdown_table(self.summary)
         cross = cross_table(self.summary)
         if cross:
@@ -88,12 +145,31 @@ class CompareResult:
         if diffs:
             text += ("\n\nDifferences in max |df| (paired by episode; 95 % intervals over "
                      "training seeds and episodes):\n\n" + diffs)
-        est = [s for s in self.summary if math.isfinite(s.get("estimate_abs_err_mh", math.nan))]
+        est = self._estimates()
         if est:
             text += ("\n\n| controller | grid estimate: mean \\|Lg error\\| (mH) | steps whose "
                      "interval holds the true Lg |\n|---|---|---|\n")
             text += "\n".join(f"| {s['controller']} | {s['estimate_abs_err_mh']:.2f} | "
                                f"{100 * s['estimate_coverage']:.1f} % |" for s in est)
+        return text
+
+    def _text(self) -> str:
+        text = text_table(self.summary)
+        cross = text_cross_table(self.summary)
+        if cross:
+            text += ("\n\nAgents x filters: mean max |df| (Hz) [95 % CI]; executed steps the "
+                     "eigenvalues call unstable:\n\n" + cross)
+        diffs = text_differences_table(self.differences)
+        if diffs:
+            text += ("\n\nDifferences in max |df| (paired by episode; 95 % intervals over "
+                     "training seeds and episodes):\n\n" + diffs)
+        est = self._estimates()
+        if est:
+            text += "\n\n" + fixed_width(
+                ["controller", "grid estimate: mean |Lg error| (mH)",
+                 "steps whose interval holds the true Lg"],
+                [[s["controller"], f"{s['estimate_abs_err_mh']:.2f}",
+                  f"{100 * s['estimate_coverage']:.1f} %"] for s in est], right={1, 2})
         return text
 
     def save(self, output: str | Path, *, figures: bool | None = None) -> list[Path]:

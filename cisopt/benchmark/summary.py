@@ -17,7 +17,9 @@ from cisopt.benchmark.controllers import CONTROLLERS
 from cisopt.benchmark.stats import Bootstrap, Scores
 
 __all__ = ["summarize", "differences", "score_tables", "comparable_rows", "markdown_table",
-           "differences_table", "cross_table", "TIMING_COLUMNS", "CSV_COLUMNS", "SCORED"]
+           "differences_table", "cross_table", "text_table", "text_differences_table",
+           "text_cross_table", "fixed_width", "TIMING_COLUMNS",
+           "CSV_COLUMNS", "SCORED"]
 
 #: Columns that hold wall-clock times (not reproducible across runs).
 TIMING_COLUMNS = ("latency_ms", "filter_ms")
@@ -286,6 +288,75 @@ def cross_table(summary: list[dict[str, Any]]) -> str:
                        f"{s['max_abs_df_hz_ci_high']:.4f}]; {s['steps_truly_unstable']} unstable")
         lines.append(f"| {a} | " + " | ".join(row) + " |")
     return "\n".join(lines)
+
+
+def fixed_width(headers: list[str], rows: list[list[str]], *,
+                right: set[int] | frozenset[int] = frozenset()) -> str:
+    """A plain fixed-width table: a header, a rule of dashes, two spaces between columns.
+
+    Columns whose index is in ``right`` are right-aligned (numbers).
+    """
+    widths = [max([len(h)] + [len(r[k]) for r in rows]) for k, h in enumerate(headers)]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.rjust(w) if k in right else c.ljust(w)
+                         for k, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    return "\n".join([line(headers), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+def text_table(summary: list[dict[str, Any]]) -> str:
+    """The summary's key columns as a fixed-width terminal table (``--format table``).
+
+    About 110 characters for the shipped controllers: controller, seeds,
+    mean max |df| with its 95 % interval, mean |df|, truly unstable steps,
+    collapses, changed by the projector, fallbacks, the projector's median
+    latency and the gap to the MPC bound. Every column is in ``--format
+    markdown``, ``csv`` and ``json``.
+    """
+    headers = ["controller", "seeds", "max|df| Hz [95% CI]", "mean|df|", "unstable",
+               "collapses", "moved", "fallbacks", "lat ms", "gap MPC"]
+    rows = []
+    for s in summary:
+        gap = s["gap_to_mpc_hz"]
+        rows.append([
+            s["controller"], str(s.get("train_seeds") or "-"),
+            f"{s['max_abs_df_hz']:.4f} [{s['max_abs_df_hz_ci_low']:.4f}, "
+            f"{s['max_abs_df_hz_ci_high']:.4f}]",
+            f"{s['mean_abs_df_hz']:.4f}", str(s["steps_truly_unstable"]),
+            str(s["voltage_collapses"]), str(s["projector_moved"]), str(s["fallbacks"]),
+            f"{s['latency_median_ms']:.2f}", "-" if not math.isfinite(gap) else f"{gap:+.4f}",
+        ])
+    return fixed_width(headers, rows, right=set(range(1, len(headers))) - {2})
+
+
+def text_differences_table(diffs: list[dict[str, Any]]) -> str:
+    """:func:`differences` as a fixed-width terminal table (empty without rows).
+
+    The ratio's interval is left out (``--format markdown`` has it).
+    """
+    if not diffs:
+        return ""
+    headers = ["comparison", "a", "b", "a - b (Hz) [95% CI]", "a / b", "p", "signif."]
+    rows = [[d["kind"], d["a"], d["b"],
+             f"{d['difference']:+.4f} [{d['ci_low']:+.4f}, {d['ci_high']:+.4f}]",
+             f"{d['ratio']:.3f}", f"{d['p_value']:.3g}", "yes" if d["significant"] else "no"]
+            for d in diffs]
+    return fixed_width(headers, rows, right={4, 5})
+
+
+def text_cross_table(summary: list[dict[str, Any]]) -> str:
+    """The agents x filters table of :func:`cross_table`, fixed-width (one row per pair)."""
+    rows = []
+    for s in summary:
+        if "@" in s["controller"]:
+            agent, _, filt = s["controller"].rpartition("@")
+            rows.append([agent, filt, f"{s['max_abs_df_hz']:.4f} [{s['max_abs_df_hz_ci_low']:.4f}"
+                         f", {s['max_abs_df_hz_ci_high']:.4f}]", str(s["steps_truly_unstable"])])
+    if not rows:
+        return ""
+    return fixed_width(["agent (trained behind)", "filter", "max|df| Hz [95% CI]", "unstable"],
+                       rows, right={3})
 
 
 def _m(x: float) -> str:

@@ -30,7 +30,7 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "CFilterRow", "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
+__all__ = ["BenchRow", "C_BACKEND_ROW", "CFilterRow", "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
            "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
            "is_solver_failure",
            "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
@@ -130,6 +130,9 @@ def exact_distances(region: StabilityRegion, actions: np.ndarray, vd: np.ndarray
 #: Row label of the paper's Algorithm 1 as printed (``bisection`` with ``search="paper"``),
 #: added beside ``bisection`` for comparison.
 PAPER_ROW = "bisection (paper search)"
+#: Row label of ``bisection`` with the compiled search (``backend="c"``,
+#: :mod:`cisopt.projection.cbackend`), added beside ``bisection`` where a C compiler is found.
+C_BACKEND_ROW = "bisection (C backend)"
 
 
 def bench_projection(
@@ -144,13 +147,16 @@ def bench_projection(
     batch: int = 1024,
     paper: bool = True,
     extra: dict | None = None,
+    c_backend: bool = True,
 ) -> list[BenchRow]:
     """Run the benchmark; returns one row per method (each carries the DNN2 yardstick).
 
     ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the bisection answer
     (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`). ``paper`` adds the
-    row :data:`PAPER_ROW` beside ``bisection``. ``batch`` is the size of the batched
-    calls (throughput, and equality with the one-at-a-time answers). ``extra`` maps row
+    row :data:`PAPER_ROW` beside ``bisection``, ``c_backend`` the row :data:`C_BACKEND_ROW`
+    (where a C compiler is found; its library is built into the cache on first use).
+    ``batch`` is the size of the batched calls (throughput, and equality with the
+    one-at-a-time answers). ``extra`` maps row
     labels to further projectors (objects with ``project``, ``bounds``, ``margin``,
     ``guarantee`` and ``region`` like a :class:`~cisopt.projection.Projector`).
     """
@@ -159,6 +165,18 @@ def bench_projection(
     projs = {m: make_projector(m, **kw) for m in methods}
     if paper and "bisection" in methods:
         projs[PAPER_ROW] = make_projector("bisection", search="paper", **kw)
+    if c_backend and "bisection" in methods:
+        import warnings
+
+        from cisopt.errors import CisoptError
+
+        try:  # "auto": no row where no compiler is found or the region is not exportable
+            pc = make_projector("bisection", backend="auto", **kw)
+        except (CisoptError, OSError) as exc:  # the build or the cache folder failed
+            warnings.warn(f"no {C_BACKEND_ROW!r} row: {exc}", stacklevel=2)
+        else:
+            if pc.backend_used == "c":
+                projs[C_BACKEND_ROW] = pc
     projs.update(extra or {})
     if multistart:
         for m in ("nlp", "qp"):

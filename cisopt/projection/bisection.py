@@ -68,10 +68,13 @@ from cisopt.projection.rays import (
     roots,
 )
 
-__all__ = ["BisectionProjector", "SEARCHES"]
+__all__ = ["BACKENDS", "BisectionProjector", "SEARCHES"]
 
 #: Radius searches of :class:`BisectionProjector`.
 SEARCHES = ("illinois", "halving", "paper")
+#: Backends of :class:`BisectionProjector`'s search: numpy, the compiled C filter
+#: (:mod:`cisopt.projection.cbackend`), or C where a compiler is found.
+BACKENDS = ("numpy", "c", "auto")
 #: Batch size from which the ray searches step all points in lockstep.
 VECTOR_MIN = 8
 
@@ -97,6 +100,14 @@ class BisectionProjector(Projector):
             restores the initial anchors).
         seed: Seed of the random directions: the same set, drawn afresh from
             ``seed`` at every call (one draw per radius step, shared by the batch).
+        backend: Who answers the search: ``"numpy"`` (default), ``"c"`` (the C
+            export of this projector, compiled once into a cache and loaded with
+            ctypes: :mod:`cisopt.projection.cbackend`; the default ``illinois``
+            settings only, and a C compiler is needed) or ``"auto"`` (``"c"`` where
+            a compiler is found and the settings allow it, else ``"numpy"``).
+            Validation, the final check and the fallback stay the base class's,
+            so both give the same results to round-off. :attr:`backend_used`
+            says which one runs.
 
     Example:
         >>> p = BisectionProjector(n_directions=32, seed=0)
@@ -120,6 +131,7 @@ class BisectionProjector(Projector):
         seed: int = 0,
         search: str = "illinois",
         refine: int | None = None,
+        backend: str = "numpy",
         **kwargs,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -152,6 +164,70 @@ class BisectionProjector(Projector):
             np.zeros((1, 2)) if anchors is None else np.asarray(anchors, float).reshape(-1, 2)
         )
         self.reset()
+        self._set_backend(backend)
+
+    def _set_backend(self, backend: str) -> None:
+        """Check ``backend`` and load the compiled library it asks for."""
+        if backend not in BACKENDS:
+            raise InvalidParameterError(f"backend must be one of {BACKENDS}; got {backend!r}")
+        self.backend = backend
+        #: The backend that answers the search (``"numpy"`` or ``"c"``), and why for ``auto``.
+        self.backend_used = "numpy"
+        self.backend_reason = ""
+        self._clib = None
+        if backend == "numpy":
+            return
+        from cisopt.projection.export_c import _check_exportable, find_c_compiler
+
+        why = ""
+        try:
+            _check_exportable(self)
+        except InvalidParameterError as exc:
+            why = f"the compiled backend implements what export_c does: {exc}"
+        cc = find_c_compiler()
+        if not why and cc is None:
+            why = "no C compiler found (looked for cc, gcc and clang on PATH)"
+        if why:
+            if backend == "c":
+                raise InvalidParameterError(f"backend='c' is not available: {why}")
+            self.backend_reason = why
+            return
+        self._compiler = cc
+        self._clib = self._load_clib()
+        self.backend_used = "c"
+
+    def _load_clib(self):
+        from cisopt.projection.cbackend import load_library
+
+        return load_library(self, self._compiler)
+
+    def _region_changed(self) -> None:
+        """A new region: the compiled backend loads (or builds) that region's library."""
+        if self._clib is not None:
+            memo = self.__dict__.setdefault("_clib_memo", {})  # per region object
+            hit = memo.get(id(self.region))
+            if hit is None or hit[0] is not self.region:
+                hit = memo[id(self.region)] = (self.region, self._load_clib())
+            self._clib = hit[1]
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(search={self.search!r}, backend={self.backend!r}, "
+                f"backend_used={self.backend_used!r})")
+
+    def __getstate__(self) -> dict:
+        """Picklable (joblib workers): the loaded library is left out and reloaded."""
+        state = self.__dict__.copy()
+        state["_clib"] = None
+        state.pop("_clib_memo", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.__dict__.setdefault("backend", "numpy")  # pickled before backends existed
+        self.__dict__.setdefault("backend_used", "numpy")
+        self.__dict__.setdefault("backend_reason", "")
+        if self.backend_used == "c":
+            self._clib = self._load_clib()
 
     def reset(self) -> None:
         """Restore the initial anchors and the random stream (what ``update_anchors`` changes)."""
@@ -169,6 +245,8 @@ class BisectionProjector(Projector):
         return margin
 
     def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        if self._clib is not None:
+            return self._project_c(i_u, b)
         if self.search == "paper":
             return self._project_paper(i_u, b)
         return self._project_rays(i_u, b)
@@ -285,6 +363,36 @@ class BisectionProjector(Projector):
         reason = ["" if g else "bisection: no admissible anchor at this vd" for g in ok]
         if self.update_anchors and ok.any():
             self._add_anchors(out[ok & np.any(out != i_u, axis=1)])
+        return HookResult(out, ok, evals, iters, reason)
+
+    def _project_c(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        """The ray search by the compiled library (``backend="c"``): :meth:`_rays_one` in C.
+
+        A point where the numpy search raises (a division by zero the C search
+        reports as code 2) is searched by numpy, so that it fails the same way.
+        """
+        lib, n = self._clib, i_u.shape[0]
+        if n == 1:
+            ok, x0, x1, ev, it = lib.search_one(
+                float(i_u[0, 0]), float(i_u[0, 1]), float(b.vd[0]), float(b.id_lo[0]),
+                float(b.id_hi[0]), float(b.iq_max[0]), float(b.i_max))
+            if ok == 2:
+                return self._project_rays(i_u, b)
+            return HookResult(np.array([[x0, x1]]), np.array([ok == 1]), np.array([ev]),
+                              np.array([it]),
+                              ["" if ok == 1 else "bisection: no admissible anchor at this vd"])
+        out, code, evals, iters = lib.search_many(i_u, b.vd, b.id_lo, b.id_hi, b.iq_max,
+                                                  b.i_max)
+        ok = code == 1
+        reason = ["" if g else "bisection: no admissible anchor at this vd" for g in ok]
+        for k in np.flatnonzero(code == 2):
+            try:
+                h = self._project_rays(i_u[k:k + 1], b[np.array([k])])
+                out[k], ok[k], evals[k], iters[k] = h.i[0], h.ok[0], h.evals[0], h.iterations[0]
+                reason[k] = h.reason[0]
+            except Exception as exc:  # as the base class reports a raised search
+                out[k], ok[k], evals[k], iters[k] = i_u[k], False, 0, 0
+                reason[k] = f"{self.name}: {type(exc).__name__}: {exc}"
         return HookResult(out, ok, evals, iters, reason)
 
     def _add_anchors(self, new: np.ndarray) -> None:

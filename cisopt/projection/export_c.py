@@ -97,7 +97,6 @@ from cisopt.errors import (
     did_you_mean,
 )
 from cisopt.projection.base import CHECK_TOL, EXACT_TOL, Guarantee, Projector, Status, _batch_values
-from cisopt.projection.bisection import BisectionProjector
 from cisopt.projection.rays import FEAS_TOL, KAPPA
 
 __all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "TANH_MAX_ULP", "compile_c",
@@ -165,7 +164,11 @@ class CExport:
 # ------------------------------------------------------------------ export
 def _check_exportable(projector: object) -> None:
     """Refuse anything but a default-mode :class:`BisectionProjector`, naming the setting."""
-    if type(projector) is not BisectionProjector:
+    from cisopt.projection.registry import PROJECTORS
+
+    # the class registered as 'bisection' (a built-in; not imported here, which would make
+    # bisection -> export_c -> bisection a cycle: bisection's backend="c" builds this export)
+    if type(projector) is not PROJECTORS["bisection"]:
         raise InvalidParameterError(
             "export_c exports the 'bisection' projector (BisectionProjector, as "
             f"make_projector('bisection') builds it); got {type(projector).__name__}")
@@ -270,7 +273,7 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
                                     f"{network!r}{did_you_mean(str(network), NETWORK_FORMS)}")
     import cisopt
 
-    p: BisectionProjector = projector  # type: ignore[assignment]
+    p: Any = projector  # a BisectionProjector (checked above)
     region, lim = p.region, p.limits
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -563,6 +566,24 @@ extern "C" {
  * CIS_FILTER_INFEASIBLE and CIS_FILTER_BAD_INPUT. */
 int cis_filter_project(double P, double Q, double vd, double soc, double out[2]);
 
+/* cis_filter_project of n actions (in[2k], in[2k+1]) at vd[k] and soc[k] (soc NULL: no SOC
+ * limit) into out[2k], out[2k+1] and status[k]; returns how many were CIS_FILTER_BAD_INPUT. */
+int cis_filter_project_many(int n, const double *in, const double *vd, const double *soc,
+                            double *out, int *status);
+
+/* The ray search alone (BisectionProjector._rays_one, the hook cisopt's compiled backend
+ * calls) for the tentative current (u0, u1) at vd, on the target bounds id in [id_lo, id_hi],
+ * |iq| <= iq_max, |i| <= i_max (already shrunk by the output margin): the answer in x, the
+ * network evaluations and root-finder iterations in counts[0], counts[1]. Returns 1 (found),
+ * 0 (failed: no admissible anchor at this vd) or 2 (cisopt's search raises here). No final
+ * check: the caller checks the answer. */
+int cis_filter_search(double u0, double u1, double vd, double id_lo, double id_hi,
+                      double iq_max, double i_max, double x[2], long counts[2]);
+/* cis_filter_search of n points (u[2k], u[2k+1]) into x[2k..], ok[k], counts[2k..]. */
+void cis_filter_search_many(int n, const double *u, const double *vd, const double *id_lo,
+                            const double *id_hi, const double *iq_max, double i_max, double *x,
+                            int *ok, long *counts);
+
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
@@ -765,10 +786,17 @@ static double cis_outside(double r, double t_in, double t_out)
     return CIS_KAPPA * py_min(r - t_in, t_out - r);
 }
 
+/* Network evaluations and root-finder iterations of the present search, counted where
+ * BisectionProjector._rays_one counts them (its evals and iterations). */
+static long cis_ev, cis_it;
+
 /* The score along a ray: the margin inside the bounds interval, outside_score else. */
 static double cis_score(const cis_ray *ray, double t)
 {
-    if (ray->t_in <= t && t <= ray->t_out) return cis_ray_value(ray, t);
+    if (ray->t_in <= t && t <= ray->t_out) {
+        ++cis_ev;
+        return cis_ray_value(ray, t);
+    }
     return cis_outside(t, ray->t_in, ray->t_out);
 }
 
@@ -794,6 +822,7 @@ static double cis_root(const cis_ray *ray, double lo, double hi, double flo, dou
         n_it = 1;
         if (s >= CIS_FEAS_TOL) {
             *moved_out = 1;
+            cis_it += n_it;
             return entry;
         }
         lo = entry;
@@ -825,12 +854,14 @@ static double cis_root(const cis_ray *ray, double lo, double hi, double flo, dou
         }
     }
     *moved_out = moved;
+    cis_it += n_it;
     return hi;
 }
 
 /* BisectionProjector._rays_one: the nearest bounds point, the anchor ray, refine gradient
- * rays, the fan.
- * Returns whether it succeeded (0: no admissible anchor, vd outside the domain). */
+ * rays, the fan; adds its evaluations and iterations to cis_ev and cis_it.
+ * Returns 1 where it succeeded, 0 where it failed (no admissible anchor, vd outside the
+ * domain), 2 where the Python search raises (a division by zero; the point falls back). */
 static int cis_rays_one(double u0, double u1, double vd, const double box[4], double R,
                         double x[2])
 {
@@ -847,11 +878,13 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
                && u0 * u0 + u1 * u1 <= R * R;
     if (inside_u) {
         mu = cis_ray_margin(vd, u0, u1);
+        ++cis_ev;
         if (mu >= CIS_FEAS_TOL) return 1;
     } else {
         /* 0. the nearest point of the bounds: if admissible, the nearest admissible point */
         double q0, q1;
-        if (!cis_nearest_in_bounds(u0, u1, box, R, &q0, &q1)) return 0;
+        if (!cis_nearest_in_bounds(u0, u1, box, R, &q0, &q1)) return 2;
+        ++cis_ev;
         if (cis_ray_margin(vd, q0, q1) >= CIS_FEAS_TOL) {
             x[0] = q0;
             x[1] = q1;
@@ -866,6 +899,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
                               && p0 * p0 + p1 * p1 <= R * R))
             continue;
         mp = cis_ray_margin(vd, p0, p1);
+        ++cis_ev;
         if (mp >= CIS_FEAS_TOL) {
             best = dist;
             ref0 = p0;
@@ -875,7 +909,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
         }
     }
     if (!has_ref) return 0;
-    if (best == 0.0) return 0; /* Python divides by zero here: the point falls back */
+    if (best == 0.0) return 2; /* Python divides by zero here: the point falls back */
     r = best;
     d0 = (ref0 - u0) / r;
     d1 = (ref1 - u1) / r;
@@ -912,6 +946,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
         if (step == CIS_REFINE) break;
         /* the next ray: along the gradient at the present answer */
         cis_ray_grad(vd, x[0], x[1], &g0, &g1);
+        ++cis_ev;
         gn = sqrt(g0 * g0 + g1 * g1);
         if (!(gn > 0.0)) break;
         d0 = g0 / gn;
@@ -923,6 +958,7 @@ static int cis_rays_one(double u0, double u1, double vd, const double box[4], do
         double f0[CIS_N_DIRECTIONS], f1[CIS_N_DIRECTIONS], fm[CIS_N_DIRECTIONS];
         int j, k_best = 0, fj[CIS_N_DIRECTIONS], n_in = 0, q = 0;
         if (rho <= eps) break;
+        cis_ev += CIS_N_DIRECTIONS;
         for (j = 0; j < CIS_N_DIRECTIONS; ++j) { /* the fan's points in the bounds: one batch */
             double p0 = u0 + rho * cis_fan[j][0], p1 = u1 + rho * cis_fan[j][1];
             if (box[0] <= p0 && p0 <= box[1] && box[2] <= p1 && p1 <= box[3]
@@ -1063,7 +1099,7 @@ int cis_filter_project(double P, double Q, double vd, double soc, double out[2])
     box[1] = py_min(b.id_hi, CIS_DOM_ID_HI);
     box[2] = py_max(-b.iq_max, CIS_DOM_IQ_LO);
     box[3] = py_min(b.iq_max, CIS_DOM_IQ_HI);
-    ok = cis_rays_one(u0, u1, vd, box, b.i_max, x);
+    ok = cis_rays_one(u0, u1, vd, box, b.i_max, x) == 1;
     ok = ok && isfinite(x[0]) && isfinite(x[1]);
     /* 3. the hard guarantee: the final check, then the fallback lattice */
     if (ok && cis_contains(&b, x[0], x[1], CIS_CHECK_TOL)
@@ -1076,6 +1112,46 @@ int cis_filter_project(double P, double Q, double vd, double soc, double out[2])
     out[0] = x[0] * vd;
     out[1] = x[1] * vd;
     return st;
+}
+
+/* ---- batches and the search alone (cisopt's compiled backend, BisectionProjector(backend="c")) */
+int cis_filter_project_many(int n, const double *in, const double *vd, const double *soc,
+                            double *out, int *status)
+{
+    int k, bad = 0;
+    for (k = 0; k < n; ++k) {
+        status[k] = cis_filter_project(in[2 * k], in[2 * k + 1], vd[k], soc ? soc[k] : NAN,
+                                       out + 2 * k);
+        bad += status[k] == CIS_FILTER_BAD_INPUT;
+    }
+    return bad;
+}
+
+int cis_filter_search(double u0, double u1, double vd, double id_lo, double id_hi,
+                      double iq_max, double i_max, double x[2], long counts[2])
+{
+    double box[4];
+    int ok;
+    box[0] = py_max(id_lo, CIS_DOM_ID_LO);
+    box[1] = py_min(id_hi, CIS_DOM_ID_HI);
+    box[2] = py_max(-iq_max, CIS_DOM_IQ_LO);
+    box[3] = py_min(iq_max, CIS_DOM_IQ_HI);
+    cis_ev = 0;
+    cis_it = 0;
+    ok = cis_rays_one(u0, u1, vd, box, i_max, x);
+    counts[0] = cis_ev;
+    counts[1] = cis_it;
+    return ok;
+}
+
+void cis_filter_search_many(int n, const double *u, const double *vd, const double *id_lo,
+                            const double *id_hi, const double *iq_max, double i_max, double *x,
+                            int *ok, long *counts)
+{
+    int k;
+    for (k = 0; k < n; ++k)
+        ok[k] = cis_filter_search(u[2 * k], u[2 * k + 1], vd[k], id_lo[k], id_hi[k], iq_max[k],
+                                  i_max, x + 2 * k, counts + 2 * k);
 }
 """
 
@@ -1808,7 +1884,7 @@ def _c_matrix(name: str, m: np.ndarray) -> str:
     return f"static const double {name}[{m.shape[0]}][{m.shape[1]}] = {{\n{rows}\n}};"
 
 
-def _dense_network(region: Any, p: BisectionProjector) -> dict[str, Any]:
+def _dense_network(region: Any, p: Any) -> dict[str, Any]:
     """The substitutions of the dense network's C (:data:`_DENSE_C`, :data:`_DENSE_H`)."""
     (W0T, b0), *rest = region.folded_layers()
     hidden, (WoT, bo) = rest[:-1], rest[-1]
