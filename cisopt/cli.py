@@ -1475,7 +1475,7 @@ def _parser_train_agent(sub) -> None:
         "with --projector limits). Writes model.zip, "
         "policy.npz (the actor, what compare loads), training_log.csv (episode return, max and "
         "mean |df|) and manifest.json. The shipped agents used --steps 40000 "
-        "--region-penalty 1.",
+        "--region-penalty 1 --seeds 0-1 (one run per seed in OUTPUT/seed-<k>/).",
     )
     p.add_argument("--projector", default="bisection", choices=list(PROJECTORS),
                    help="projector of the safety filter it trains behind (default bisection; "

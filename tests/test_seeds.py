@@ -95,3 +95,27 @@ def test_cli_seeds(tmp_path, capsys):
     assert "--seed and --seeds: give one" in capsys.readouterr().err
     assert main(["train-agent", "--seeds", "3-1", "--output", str(tmp_path / "y")]) == 2
     assert "--seeds: range '3-1' runs backwards" in capsys.readouterr().err
+
+
+def test_shipped_seed_folders_are_what_they_say():
+    """Each shipped seed folder holds the run of that seed, by the shipped recipe."""
+    import json
+
+    from cisopt.agents import agents_dir, load_shipped_policy, seed_policies, shipped_seeds
+
+    for name, projector in (("td3-limits", "limits"), ("safe-td3-bisection", "bisection")):
+        seeds = shipped_seeds(name)
+        assert len(seeds) >= 2, name
+        for k, path in seed_policies(agents_dir() / name):
+            cfg = load_shipped_policy(name, seed=k).config
+            assert (cfg["seed"], cfg["steps"], cfg["projector"]) == (k, 40_000, projector)
+            assert cfg["region_penalty"] == 1.0
+            manifest = json.loads((path.parent / "manifest.json").read_text())
+            assert manifest["seed"] == k and manifest["torch_threads"] == 1
+            with (path.parent / "training_log.csv").open() as fh:
+                rows = list(csv.DictReader(fh))
+            assert sum(int(r["length"]) for r in rows) == 40_000
+            if projector == "bisection":  # safe exploration: nothing truly unstable executed
+                assert all(int(r["truly_unstable_steps"]) == 0 for r in rows)
+    with pytest.raises(InvalidParameterError, match="seed must be a shipped training seed"):
+        load_shipped_policy("td3-limits", seed=99)

@@ -32,14 +32,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cisopt.agents import agents_dir, load_policy
+from cisopt.agents import agents_dir, load_policy, seed_policies
 from cisopt.agents.policy import PolicyFileError
 from cisopt.errors import InputFileError
 from cisopt.manifest import content_sha256
 from cisopt.model import eigen_stability
 from cisopt.region import RegionFileError, StabilityRegion, default_region_path
 
-SHIPPED_POLICY = agents_dir() / "safe-td3-bisection" / "policy.npz"
+SHIPPED_POLICY = seed_policies(agents_dir() / "safe-td3-bisection")[0][1]
 KINDS = {
     # kind: (shipped file, header key, loader, error class, float dtype, a weight, its integer view)
     "region": (default_region_path(), "meta", StabilityRegion.load, RegionFileError,
