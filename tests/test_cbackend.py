@@ -9,6 +9,7 @@ Every test uses its own cache folder (``CISOPT_CACHE``).
 
 from __future__ import annotations
 
+import os
 import pickle
 
 import numpy as np
@@ -159,7 +160,11 @@ def test_damaged_entry_is_rebuilt(pair, actions, in_cache, damage):
     p = make_projector("bisection", backend="c", seed=11)
     entry = p._clib.path.parent
     if damage == "corrupt":
-        p._clib.path.write_bytes(b"not a library")
+        # replace the file, as another process would: writing into the library in place
+        # would change the pages this process has mapped (SIGBUS later, at exit)
+        tmp = p._clib.path.with_name(p._clib.path.name + ".damaged")
+        tmp.write_bytes(b"not a library")
+        os.replace(tmp, p._clib.path)
     elif damage == "missing":
         p._clib.path.unlink()
     else:

@@ -6,8 +6,8 @@ import shutil
 
 import pytest
 
-from cisopt.agents import agents_dir
-from cisopt.benchmark import CompareConfig, comparable_rows, compare, run_cell
+from cisopt.agents import shipped_seeds
+from cisopt.benchmark import CompareConfig, comparable_rows, compare, policy_path, run_cell
 from cisopt.errors import InvalidParameterError
 
 SMALL = {"episodes": 4, "episode_steps": 6, "figures": False, "backend": "serial"}
@@ -19,7 +19,7 @@ def two_seeds(tmp_path_factory):
     root = tmp_path_factory.mktemp("agent")
     for k, name in ((0, "safe-td3-bisection"), (3, "td3-limits")):
         (root / f"seed-{k}").mkdir()
-        shutil.copy(agents_dir() / name / "policy.npz", root / f"seed-{k}" / "policy.npz")
+        shutil.copy(policy_path(name, {}), root / f"seed-{k}" / "policy.npz")
     return root
 
 
@@ -79,7 +79,9 @@ def test_differences_name_the_cost_of_safety():
     d = next(d for d in res.differences if d["kind"] == "cost of safety")
     lim, safe = res.summary_row("td3-limits"), res.summary_row("safe-td3-bisection")
     assert d["ratio"] == pytest.approx(safe["max_abs_df_hz"] / lim["max_abs_df_hz"])
-    assert d["clusters"] == 4  # one seed each: paired by episode
+    seeds = max(len(shipped_seeds(a)) for a in ("td3-limits", "safe-td3-bisection"))
+    # one seed each: paired by episode; else one cluster per block of the split design
+    assert d["clusters"] == (4 if seeds == 1 else min(seeds, 4))
     for s in (lim, safe):
         assert s["max_abs_df_hz_ci_low"] <= s["max_abs_df_hz"] <= s["max_abs_df_hz_ci_high"]
     assert "Differences in max |df|" in res.table()
