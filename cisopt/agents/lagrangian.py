@@ -82,14 +82,15 @@ cost-free episode.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch as th
 
-from cisopt.agents.per import PrioritizedReplayBuffer
-from cisopt.agents.safe_td3 import SafeTD3
+from cisopt.agents.per import PrioritizedReplayBuffer, PrioritizedSamples
+from cisopt.agents.safe_td3 import SafeTD3, weighted_td_loss
 from cisopt.errors import InvalidParameterError
 from cisopt.projection import Status
 from cisopt.validate import finite_in_range, integer_in_range
@@ -128,18 +129,10 @@ def step_cost(info: Mapping[str, Any]) -> float:
     return float(any(cost_terms(info)))
 
 
-class CostSamples(NamedTuple):
+class CostSamples(namedtuple("CostSamples", (*PrioritizedSamples._fields, "costs"))):
     """A prioritized batch (:class:`~cisopt.agents.per.PrioritizedSamples`) with its costs."""
 
-    observations: th.Tensor
-    actions: th.Tensor
-    next_observations: th.Tensor
-    dones: th.Tensor
-    rewards: th.Tensor
-    discounts: th.Tensor | None
-    weights: th.Tensor
-    indices: np.ndarray
-    costs: th.Tensor
+    __slots__ = ()
 
 
 class CostPrioritizedReplayBuffer(PrioritizedReplayBuffer):
@@ -281,66 +274,39 @@ class TD3Lagrangian(SafeTD3):
             th._foreach_lerp_(list(self.cost_critic_target.parameters()),
                               list(self.cost_critic.parameters()), self.tau)
 
-    # ------------------------------------------------------------- training
+    # ------------------------------------------------------------- training hooks
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """SafeTD3's updates plus the cost critic's, and the Lagrangian actor loss."""
-        self.policy.set_training_mode(True)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer,
-                                    self.cost_critic.optimizer])
-        per = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
-        lam = float(self.lagrange_multiplier)
-        actor_losses, critic_losses, cost_losses, qc_means = [], [], [], []
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            discounts = getattr(data, "discounts", None)
-            discounts = self.gamma if discounts is None else discounts
-            with th.no_grad():
-                noise = data.actions.clone().data.normal_(0, self.target_policy_noise)
-                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_actions = (self.actor_target(data.next_observations) + noise).clamp(-1, 1)
-                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
-                next_q, _ = th.min(next_q, dim=1, keepdim=True)
-                target = data.rewards + (1 - data.dones) * discounts * next_q
-                next_c = th.cat(self.cost_critic_target(data.next_observations, next_actions),
-                                dim=1)
-                next_c, _ = th.max(next_c, dim=1, keepdim=True)  # pessimistic for a cost
-                target_c = data.costs + (1 - data.dones) * discounts * next_c
-            weights = data.weights if per else th.ones_like(target)
-            current = self.critic(data.observations, data.actions)
-            critic_loss = sum((weights * (q - target) ** 2).mean() for q in current)
-            critic_losses.append(float(critic_loss.item()))
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-            current_c = self.cost_critic(data.observations, data.actions)
-            cost_loss = sum((weights * (q - target_c) ** 2).mean() for q in current_c)
-            cost_losses.append(float(cost_loss.item()))
-            self.cost_critic.optimizer.zero_grad()
-            cost_loss.backward()
-            self.cost_critic.optimizer.step()
-            if per:
-                td = (current[0] - target).detach().cpu().numpy()
-                self.replay_buffer.update_priorities(data.indices, td)
-            if self._n_updates % self.policy_delay == 0:
-                actor_params = self._actor_params()
-                pi = self.actor(data.observations)
-                q_r = self.critic.q1_forward(data.observations, pi).mean()
-                q_c = self.cost_critic.q1_forward(data.observations, pi).mean()
-                actor_loss = (-q_r + lam * q_c) / (1.0 + lam)  # lambda: a constant here
-                if self.region_penalty is not None and self.region_penalty.weight > 0:
-                    actor_loss = actor_loss + self.region_penalty(data.observations, pi)
-                actor_losses.append(float(actor_loss.item()))
-                qc_means.append(float(q_c.item()))
-                self.actor.optimizer.zero_grad()
-                # only the actor's gradients: neither critic gets any from this loss
-                actor_loss.backward(inputs=actor_params)
-                self.actor.optimizer.step()
-                self._soft_update()
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if actor_losses:
-            self.logger.record("train/actor_loss", np.mean(actor_losses))
-            self.logger.record("train/cost_q", np.mean(qc_means))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
-        self.logger.record("train/cost_critic_loss", np.mean(cost_losses))
-        self.logger.record("train/lagrange_multiplier", lam)
+        """SafeTD3's update loop (its hooks add the cost critic and the Lagrangian loss)."""
+        self._lam = float(self.lagrange_multiplier)  # a constant during one call
+        super().train(gradient_steps, batch_size)
+
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [*super()._optimizers(), self.cost_critic.optimizer]
+
+    def _train_extra(self, data: Any, next_actions: th.Tensor, discounts: Any,
+                     weights: th.Tensor, losses: dict[str, list[float]]) -> None:
+        """The cost critic's TD step on the batch, at the reward critics' target actions."""
+        with th.no_grad():
+            next_c = th.cat(self.cost_critic_target(data.next_observations, next_actions),
+                            dim=1)
+            next_c, _ = th.max(next_c, dim=1, keepdim=True)  # pessimistic for a cost
+            target_c = data.costs + (1 - data.dones) * discounts * next_c
+        current_c = self.cost_critic(data.observations, data.actions)
+        cost_loss = weighted_td_loss(current_c, target_c, weights)
+        losses.setdefault("cost_critic_loss", []).append(float(cost_loss.item()))
+        self.cost_critic.optimizer.zero_grad()
+        cost_loss.backward()
+        self.cost_critic.optimizer.step()
+
+    def _actor_objective(self, obs: th.Tensor, pi: th.Tensor,
+                         losses: dict[str, list[float]]) -> th.Tensor:
+        """``(-Q_r(s, pi(s)) + lambda Q_c(s, pi(s))) / (1 + lambda)``."""
+        lam = self._lam
+        q_r = self.critic.q1_forward(obs, pi).mean()
+        q_c = self.cost_critic.q1_forward(obs, pi).mean()
+        losses.setdefault("cost_q", []).append(float(q_c.item()))
+        return (-q_r + lam * q_c) / (1.0 + lam)
+
+    def _record_train(self, losses: dict[str, list[float]]) -> None:
+        super()._record_train(losses)
+        self.logger.record("train/lagrange_multiplier", self._lam)

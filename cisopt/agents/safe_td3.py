@@ -262,12 +262,39 @@ class SafeTD3(TD3):
             for t, p in zip(targets, online, strict=True):
                 t.copy_(p)
 
+    # ------------------------------------------------------------- training hooks
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        """The optimizers whose learning rate follows the schedule."""
+        return [self.actor.optimizer, self.critic.optimizer]
+
+    def _train_extra(self, data: Any, next_actions: th.Tensor, discounts: Any,
+                     weights: th.Tensor, losses: dict[str, list[float]]) -> None:
+        """After the reward critics' step: train further critics (none here)."""
+
+    def _actor_objective(self, obs: th.Tensor, pi: th.Tensor,
+                         losses: dict[str, list[float]]) -> th.Tensor:
+        """The actor's loss before the region penalty: TD3's ``-Q1(s, pi(s))``."""
+        return -self.critic.q1_forward(obs, pi).mean()
+
+    def _record_train(self, losses: dict[str, list[float]]) -> None:
+        """Log the means of one :meth:`train` call's losses (``train/<name>``)."""
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for name, values in losses.items():
+            if values:
+                self.logger.record(f"train/{name}", np.mean(values))
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """TD3 updates with importance-weighted critic loss and priority updates."""
+        """TD3 updates with importance-weighted critic loss and priority updates.
+
+        Subclasses change it through the hooks :meth:`_optimizers`,
+        :meth:`_train_extra` (more critics, trained on the same batch and
+        target actions) and :meth:`_actor_objective`, so every agent shares
+        one update loop.
+        """
         self.policy.set_training_mode(True)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        self._update_learning_rate(self._optimizers())
         per = isinstance(self.replay_buffer, PrioritizedReplayBuffer)
-        actor_losses, critic_losses = [], []
+        losses: dict[str, list[float]] = {"actor_loss": [], "critic_loss": []}
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -282,27 +309,31 @@ class SafeTD3(TD3):
                 target = data.rewards + (1 - data.dones) * discounts * next_q
             current = self.critic(data.observations, data.actions)
             weights = data.weights if per else th.ones_like(target)
-            critic_loss = sum((weights * (q - target) ** 2).mean() for q in current)
-            critic_losses.append(float(critic_loss.item()))
+            critic_loss = weighted_td_loss(current, target, weights)
+            losses["critic_loss"].append(float(critic_loss.item()))
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
             self.critic.optimizer.step()
+            self._train_extra(data, next_actions, discounts, weights, losses)
             if per:
                 td = (current[0] - target).detach().cpu().numpy()
                 self.replay_buffer.update_priorities(data.indices, td)
             if self._n_updates % self.policy_delay == 0:
                 actor_params = self._actor_params()
                 pi = self.actor(data.observations)
-                actor_loss = -self.critic.q1_forward(data.observations, pi).mean()
+                actor_loss = self._actor_objective(data.observations, pi, losses)
                 if self.region_penalty is not None and self.region_penalty.weight > 0:
                     actor_loss = actor_loss + self.region_penalty(data.observations, pi)
-                actor_losses.append(float(actor_loss.item()))
+                losses["actor_loss"].append(float(actor_loss.item()))
                 self.actor.optimizer.zero_grad()
-                # only the actor's gradients: the critic's weights get none from this loss
+                # only the actor's gradients: no critic gets any from this loss
                 actor_loss.backward(inputs=actor_params)
                 self.actor.optimizer.step()
                 self._soft_update()
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if actor_losses:
-            self.logger.record("train/actor_loss", np.mean(actor_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self._record_train(losses)
+
+
+def weighted_td_loss(current: tuple[th.Tensor, ...], target: th.Tensor,
+                     weights: th.Tensor) -> th.Tensor:
+    """Sum over the critics of the importance-weighted mean squared TD error."""
+    return sum((weights * (q - target) ** 2).mean() for q in current)
