@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from cisopt.benchmark.controllers import CONTROLLERS
+from cisopt.envs import ESSFrequencyEnv
 from cisopt.errors import InvalidParameterError, did_you_mean
 from cisopt.model import SYSTEMS, VSCParams, system_params
 from cisopt.parallel import BACKENDS
@@ -26,7 +27,7 @@ from cisopt.validate import (
 
 __all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "SEED_DESIGNS", "UNCERTAINTY_CONTROLLERS",
            "CROSS_AGENTS", "CROSS_FILTERS", "crossed_controllers", "QUICK", "with_overrides",
-           "system_and_region", "default_controllers"]
+           "system_and_region", "default_controllers", "make_env"]
 
 #: What a run of the ``nominal`` scenario without ``controllers`` runs, in table order.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
@@ -286,3 +287,14 @@ def system_and_region(cfg: dict[str, Any]) -> tuple[VSCParams, StabilityRegion]:
     if cfg.get("region"):
         return params, StabilityRegion.load(cfg["region"], params)
     return params, load_default_region(params)
+
+
+def make_env(cfg: dict[str, Any], params: Any = None, region: Any = None) -> ESSFrequencyEnv:
+    """The configured environment (``cfg`` is :meth:`CompareConfig.to_dict`).
+
+    ``params`` and ``region`` default to :func:`system_and_region` of ``cfg``.
+    """
+    if params is None or region is None:
+        params, region = system_and_region(cfg)
+    return ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
+                           scenario=cfg.get("scenario", "nominal"))

@@ -56,8 +56,6 @@ seed's policy, as :func:`~cisopt.benchmark.run_cell` does when given none.
 from __future__ import annotations
 
 import copy
-import csv
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -69,11 +67,12 @@ import gymnasium as gym
 import numpy as np
 
 from cisopt.benchmark.config import CompareConfig, system_and_region
-from cisopt.benchmark.controllers import CONTROLLERS, make_controller
-from cisopt.benchmark.runner import _agent_policies, _check_filter_regions
-from cisopt.envs import ConverterView, ESSFrequencyEnv, make_filter
+from cisopt.benchmark.controllers import CONTROLLERS
+from cisopt.benchmark.output import write_csv, write_json, write_manifest
+from cisopt.benchmark.runner import _agent_policies, _check_filter_regions, start_episode
+from cisopt.envs import ESSFrequencyEnv, make_filter
 from cisopt.errors import InvalidParameterError
-from cisopt.manifest import build_manifest, json_default
+from cisopt.manifest import build_manifest
 from cisopt.parallel import check_backend, map_cells
 from cisopt.projection import PROJECTORS, Status
 from cisopt.validate import choice, finite_in_range
@@ -212,20 +211,12 @@ def counterfactual_cell(cfg: dict[str, Any], reference: str, projectors: Sequenc
     and seed); each projector's filter is built here, once per episode, with
     the reference filter's knowledge.
     """
-    spec = CONTROLLERS.get_or_raise(reference, "controllers")
-    params, region = system_and_region(cfg)
-    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
-                           scenario=cfg.get("scenario", "nominal"))
-    env = make_filter(base, spec.projector, knowledge=spec.knowledge) if spec.projector \
-        else base
-    ctrl = make_controller(reference, cfg)
-    seed = cfg["seed"] + episode
-    obs, _ = env.reset(seed=seed)
-    ctrl.reset(base if getattr(ctrl, "clairvoyant", False) else ConverterView(base))
+    ep = start_episode(cfg, reference, episode)
+    base, env, ctrl, obs, seed = ep.base, ep.env, ep.controller, ep.obs, ep.seed
     filters = []
     for name in projectors:
         port = _CounterfactualPort(base)
-        filt = make_filter(port, name, knowledge=spec.knowledge)
+        filt = make_filter(port, name, knowledge=ep.knowledge)
         tap = _Tap(filt.projector.project)
         filt.projector.project = tap  # the filter's own call, recorded
         filt.reset()  # the projector's and the grid belief's state, as at the episode start
@@ -522,27 +513,14 @@ class CounterfactualResult:
         """Write results, rollout, summary, disagreement and manifest to ``output``."""
         out = Path(output)
         out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for fname, cols, data in (("results.csv", CF_COLUMNS, self.rows),
-                                  ("rollout.csv", ROLLOUT_COLUMNS, self.rollout),
-                                  ("summary.csv", None, self.summary),
-                                  ("disagreement.csv", None, self.disagreement)):
-            p = out / fname
-            with p.open("w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(cols or (data[0] if data else [])))
-                w.writeheader()
-                w.writerows(data)
-            written.append(p)
-        p = out / "summary.json"
-        p.write_text(json.dumps({"summary": self.summary, "disagreement": self.disagreement,
-                                 "wall_time_s": self.wall_time}, indent=2,
-                                default=json_default) + "\n")
-        written.append(p)
-        manifest = dict(self.manifest)
-        manifest["files"] = [x.name for x in written]
-        p = out / "manifest.json"
-        p.write_text(json.dumps(manifest, indent=2, default=json_default) + "\n")
-        written.append(p)
+        written = [write_csv(out / "results.csv", self.rows, CF_COLUMNS),
+                   write_csv(out / "rollout.csv", self.rollout, ROLLOUT_COLUMNS),
+                   write_csv(out / "summary.csv", self.summary),
+                   write_csv(out / "disagreement.csv", self.disagreement),
+                   write_json(out / "summary.json", {
+                       "summary": self.summary, "disagreement": self.disagreement,
+                       "wall_time_s": self.wall_time})]
+        written.append(write_manifest(out, self.manifest, written))
         return written
 
 

@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from cisopt.benchmark.config import system_and_region
+from cisopt.benchmark.config import make_env, system_and_region
 from cisopt.benchmark.controllers import CONTROLLERS, policy_path
-from cisopt.envs import ESSFrequencyEnv, condition_lg, make_filter
+from cisopt.envs import condition_lg, make_filter
 from cisopt.model import (
     OperatingLimits,
     SimulationResult,
@@ -145,9 +145,7 @@ def _tentative_margins(cfg: dict[str, Any], params: Any, region: StabilityRegion
     was at that step.
     """
     spec = CONTROLLERS[controller]
-    env = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
-                          scenario=cfg.get("scenario", "nominal"))
-    flt = make_filter(env, spec.projector, knowledge=spec.knowledge)
+    flt = make_filter(make_env(cfg, params, region), spec.projector, knowledge=spec.knowledge)
     proj = flt.projector
     vd = np.array([r["vd_before"] for r in rows], dtype=float)
     i = np.array([(r["p_raw"], r["q_raw"]) for r in rows], dtype=float).reshape(-1, 2)

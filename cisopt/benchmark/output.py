@@ -31,10 +31,33 @@ from cisopt.benchmark.summary import (
 )
 from cisopt.manifest import json_default
 
-__all__ = ["CompareResult", "FORMATS", "json_safe"]
+__all__ = ["CompareResult", "FORMATS", "json_safe", "write_csv", "write_json",
+           "write_manifest"]
 
 #: What :meth:`CompareResult.table` prints (``cisopt compare --format``).
 FORMATS = ("table", "markdown", "csv", "json")
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]],
+              columns: tuple[str, ...] | list[str] | None = None) -> Path:
+    """Write ``rows`` as CSV with ``columns`` (default: the first row's keys); return ``path``."""
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(columns or (rows[0] if rows else [])))
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def write_json(path: Path, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON (numpy values as plain numbers); return ``path``."""
+    path.write_text(json.dumps(obj, indent=2, default=json_default) + "\n")
+    return path
+
+
+def write_manifest(out: Path, manifest: dict[str, Any], written: list[Path]) -> Path:
+    """Write ``out/manifest.json``: ``manifest`` plus the names of the ``written`` files."""
+    return write_json(out / "manifest.json",
+                      {**manifest, "files": [x.name for x in written]})
 
 
 def json_safe(obj: Any) -> Any:
@@ -176,33 +199,15 @@ class CompareResult:
         """Write results, summary, manifest (and figures) to ``output``; return the paths."""
         out = Path(output)
         out.mkdir(parents=True, exist_ok=True)
-        written = []
-        p = out / "results.csv"
-        with p.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(CSV_COLUMNS))
-            w.writeheader()
-            w.writerows(self.rows)
-        written.append(p)
-        p = out / "summary.csv"
-        with p.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(self.summary[0]))
-            w.writeheader()
-            w.writerows(self.summary)
-        written.append(p)
-        p = out / "summary.json"
-        p.write_text(json.dumps({"summary": self.summary,
-                                 "differences": self.differences,
-                                 "controller_status": self.controller_status,
-                                 "wall_time_s": self.wall_time}, indent=2,
-                                default=json_default) + "\n")
-        written.append(p)
+        written = [write_csv(out / "results.csv", self.rows, CSV_COLUMNS),
+                   write_csv(out / "summary.csv", self.summary),
+                   write_json(out / "summary.json", {
+                       "summary": self.summary, "differences": self.differences,
+                       "controller_status": self.controller_status,
+                       "wall_time_s": self.wall_time})]
         if self.config.figures if figures is None else figures:
             from cisopt.benchmark.figures import compare_figures
 
             written += compare_figures(self, out)
-        manifest = dict(self.manifest)
-        manifest["files"] = [x.name for x in written]
-        p = out / "manifest.json"
-        p.write_text(json.dumps(manifest, indent=2, default=json_default) + "\n")
-        written.append(p)
+        written.append(write_manifest(out, self.manifest, written))
         return written

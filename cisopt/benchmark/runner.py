@@ -16,22 +16,68 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from cisopt.agents import load_policy, seed_policies
-from cisopt.benchmark.config import CompareConfig, system_and_region
+from cisopt.benchmark.config import CompareConfig, make_env, system_and_region
 from cisopt.benchmark.controllers import CONTROLLERS, agent_location, make_controller
 from cisopt.benchmark.output import CompareResult
-from cisopt.benchmark.summary import differences, summarize
+from cisopt.benchmark.summary import differences, score_tables, summarize
 from cisopt.envs import ConverterView, ESSFrequencyEnv, make_filter
 from cisopt.errors import InvalidParameterError
 from cisopt.manifest import build_manifest
 from cisopt.parallel import check_backend, map_cells
 from cisopt.projection import Status
 
-__all__ = ["compare", "run_cell"]
+__all__ = ["EpisodeStart", "compare", "run_cell", "start_episode"]
+
+
+@dataclass
+class EpisodeStart:
+    """One (controller, episode) set up and reset, as :func:`run_cell` runs it.
+
+    Attributes:
+        base: The environment (the converter-grid plant, its hidden truth).
+        env: ``base`` behind the controller's safety filter (``base`` if none).
+        controller: The controller, reset on what it may see (a
+            :class:`~cisopt.envs.ConverterView` of ``base``; ``base`` itself
+            only for a labelled clairvoyant bound).
+        obs: The first observation.
+        seed: The episode's seed, ``cfg["seed"] + episode``.
+        knowledge: The filter's grid knowledge (the controller spec's).
+    """
+
+    base: ESSFrequencyEnv
+    env: Any
+    controller: Any
+    obs: np.ndarray
+    seed: int
+    knowledge: str
+
+
+def start_episode(cfg: dict[str, Any], controller: str, episode: int,
+                  policy: str | None = None) -> EpisodeStart:
+    """The environment, filter and controller of one episode, reset (see :class:`EpisodeStart`).
+
+    The one place :func:`run_cell` and the counterfactual comparison set an
+    episode up, so both see the same seed, filter and controller. An agent
+    controller runs the policy file ``policy`` (default: its first seed).
+    """
+    spec = CONTROLLERS.get_or_raise(controller, "controllers")
+    if policy is not None and spec.agent:
+        cfg = {**cfg, "agents": {**cfg["agents"], spec.agent: policy}}
+    base = make_env(cfg)
+    env = make_filter(base, spec.projector, knowledge=spec.knowledge) if spec.projector \
+        else base
+    ctrl = make_controller(controller, cfg)
+    seed = cfg["seed"] + episode
+    obs, _ = env.reset(seed=seed)
+    # a causal controller sees what a converter can know; only a labelled bound sees the truth
+    ctrl.reset(base if getattr(ctrl, "clairvoyant", False) else ConverterView(base))
+    return EpisodeStart(base, env, ctrl, obs, seed, spec.knowledge)
 
 
 def run_cell(cfg: dict[str, Any], controller: str, episode: int,
@@ -43,19 +89,8 @@ def run_cell(cfg: dict[str, Any], controller: str, episode: int,
     policy file ``policy`` (its training seed ``train_seed``; default: the
     agent's first seed).
     """
-    spec = CONTROLLERS.get_or_raise(controller, "controllers")
-    if policy is not None and spec.agent:
-        cfg = {**cfg, "agents": {**cfg["agents"], spec.agent: policy}}
-    params, region = system_and_region(cfg)
-    base = ESSFrequencyEnv(episode_steps=cfg["episode_steps"], vsc=params, region=region,
-                           scenario=cfg.get("scenario", "nominal"))
-    env = make_filter(base, spec.projector, knowledge=spec.knowledge) if spec.projector \
-        else base
-    ctrl = make_controller(controller, cfg)
-    seed = cfg["seed"] + episode
-    obs, _ = env.reset(seed=seed)
-    # a causal controller sees what a converter can know; only a labelled bound sees the truth
-    ctrl.reset(base if getattr(ctrl, "clairvoyant", False) else ConverterView(base))
+    ep = start_episode(cfg, controller, episode, policy)
+    base, env, ctrl, obs, seed = ep.base, ep.env, ep.controller, ep.obs, ep.seed
     rows, traces = [], []
     for step in range(cfg["episode_steps"]):
         dp = base.disturbance
@@ -140,8 +175,10 @@ def compare(config: CompareConfig | None = None, *,
             traces[name] = res["traces"]
         if res["controller_status"] is not None:
             status.setdefault(name, []).append(res["controller_status"])
-    summary = summarize(rows, config.controllers, margin=config.margin, seed=config.seed)
-    diffs = differences(rows, config.controllers, seed=config.seed)
+    scores = score_tables(rows, config.controllers)
+    summary = summarize(rows, config.controllers, margin=config.margin, seed=config.seed,
+                        scores=scores)
+    diffs = differences(rows, config.controllers, seed=config.seed, scores=scores)
     manifest = build_manifest(kind="compare", config=cfg, seed=config.seed)
     manifest["seeds"] = [config.seed + k for k in range(config.episodes)]
     manifest["wall_time_s"] = wall

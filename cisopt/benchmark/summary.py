@@ -99,7 +99,9 @@ def score_tables(rows: list[dict[str, Any]], controllers: tuple[str, ...] | list
 
 
 def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
-              margin: float = 0.0, seed: int = 0) -> list[dict[str, Any]]:
+              margin: float = 0.0, seed: int = 0,
+              scores: tuple[dict[str, dict[str, Scores]], np.ndarray | None] | None = None
+              ) -> list[dict[str, Any]]:
     """Per-controller figures (see the README's column list).
 
     The scores (:data:`SCORED`) are means over the (training seed,
@@ -113,8 +115,12 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     a collapsed step counts as ``-inf``) and ``steps_below_margin`` (true
     margin below ``margin`` 1/s). For a filter with a grid estimate, its
     mean absolute error and the share of steps whose interval holds the truth.
+
+    ``scores``: :func:`score_tables` of the same rows and controllers, when
+    the caller has it already (:func:`~cisopt.benchmark.compare` passes the
+    one it also gives :func:`differences`).
     """
-    tables, blocks = score_tables(rows, controllers)
+    tables, blocks = score_tables(rows, controllers) if scores is None else scores
     boots = {m: Bootstrap(t, seed=seed, blocks=blocks) for m, t in tables.items()} \
         if tables[SCORED[0]] else {}
     out = []
@@ -186,7 +192,9 @@ def _scored(metric: str, name: str, tables: dict[str, dict[str, Scores]],
 
 def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
                 reference: str | None = "safe-td3-bisection", unfiltered: str = "td3-limits",
-                metric: str = "max_abs_df_hz", seed: int = 0) -> list[dict[str, Any]]:
+                metric: str = "max_abs_df_hz", seed: int = 0,
+                scores: tuple[dict[str, dict[str, Scores]], np.ndarray | None] | None = None
+                ) -> list[dict[str, Any]]:
     """Which differences of ``metric`` between controllers are significant.
 
     Two families of pairs: every controller against ``reference`` (when
@@ -195,11 +203,11 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     the ratio of means is the paper's 1.088). Each row: the difference of
     means with its paired t interval and p-value, the ratio with its
     bootstrap interval (:meth:`~cisopt.benchmark.stats.Bootstrap.difference`),
-    and ``significant`` at 95 %.
+    and ``significant`` at 95 %. ``scores`` as for :func:`summarize`.
     """
     from cisopt.benchmark.evidence import stability_filtered
 
-    tables, blocks = score_tables(rows, controllers)
+    tables, blocks = score_tables(rows, controllers) if scores is None else scores
     if metric not in tables:
         raise ValueError(f"metric must be one of {', '.join(SCORED)}; got {metric!r}")
     table = tables[metric]

@@ -177,11 +177,11 @@ class BisectionProjector(Projector):
         self._clib = None
         if backend == "numpy":
             return
-        from cisopt.projection.export_c import _check_exportable, find_c_compiler
+        from cisopt.projection.export_c import check_exportable, find_c_compiler
 
         why = ""
         try:
-            _check_exportable(self)
+            check_exportable(self)
         except InvalidParameterError as exc:
             why = f"the compiled backend implements what export_c does: {exc}"
         cc = find_c_compiler()

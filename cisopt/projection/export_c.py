@@ -99,8 +99,8 @@ from cisopt.errors import (
 from cisopt.projection.base import CHECK_TOL, EXACT_TOL, Guarantee, Projector, Status, _batch_values
 from cisopt.projection.rays import FEAS_TOL, KAPPA
 
-__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "TANH_MAX_ULP", "compile_c",
-           "export_c", "find_c_compiler", "run_c", "time_c"]
+__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "TANH_MAX_ULP",
+           "check_exportable", "compile_c", "export_c", "find_c_compiler", "run_c", "time_c"]
 
 #: Compiler flags of :func:`compile_c` and the written Makefile. ``-ffp-contract=off``
 #: keeps ``a * b + c`` two roundings (as in Python) where the target has FMA.
@@ -162,7 +162,7 @@ class CExport:
 
 
 # ------------------------------------------------------------------ export
-def _check_exportable(projector: object) -> None:
+def check_exportable(projector: object) -> None:
     """Refuse anything but a default-mode :class:`BisectionProjector`, naming the setting."""
     from cisopt.projection.registry import PROJECTORS
 
@@ -267,7 +267,7 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
     Returns:
         The written paths.
     """
-    _check_exportable(projector)
+    check_exportable(projector)
     if network not in NETWORK_FORMS:
         raise InvalidParameterError(f"network must be one of {NETWORK_FORMS}; got "
                                     f"{network!r}{did_you_mean(str(network), NETWORK_FORMS)}")
