@@ -604,11 +604,12 @@ class Projector(ABC):
             return i_u.copy(), np.zeros(1, dtype=np.int8), evals, one, [""], a
         b = exact.shrunk(self.current_margin)
         fb = False
+        n_ev = int(evals[0])
         try:
             hook = self._project(i_u, b)
             out = np.array(hook.i, dtype=float).reshape(1, 2)
             ok = bool(np.asarray(hook.ok)[0])
-            evals += int(np.asarray(hook.evals)[0])
+            n_ev += int(np.asarray(hook.evals)[0])
             iters = np.array([int(np.asarray(hook.iterations)[0])])
             why = hook.reason[0] if hook.reason else ""
             fb = hook.fallback is not None and bool(np.asarray(hook.fallback)[0])
@@ -623,10 +624,11 @@ class Projector(ABC):
                 good = bool(self._in_target(out, b, ev)[0])
             except Exception as exc:
                 good, why = False, f"final check raised {type(exc).__name__}: {exc}"
-            evals += ev
+            n_ev += int(ev[0])
         if good:
             st = Status.FALLBACK if fb else Status.PROJECTED
-            return out, np.array([st], dtype=np.int8), evals, iters, [why], None
+            return (out, np.array([st], dtype=np.int8), np.array([n_ev]), iters, [why],
+                    None)
         if not why:
             why = "output failed the final admissibility check"
         ik, st, ek, extra = self._fallback(i_u[0], b)
@@ -634,7 +636,7 @@ class Projector(ABC):
         if st is Status.INFEASIBLE:
             why += "; no admissible fallback found, zero power executed"
         return (np.asarray(ik, dtype=float).reshape(1, 2), np.array([st], dtype=np.int8),
-                evals + ek, iters, [why], None)
+                np.array([n_ev + ek]), iters, [why], None)
 
     def project_currents(self, ops: object, soc: object | None = None) -> ProjectionResult:
         """Project tentative operating points ``(n, 3)`` = (vd, id, iq)."""

@@ -312,6 +312,27 @@ class StabilityRegion:
             cached = self.__dict__["_folded_cache"] = (key, layers)
         return cached[1]
 
+    def _logit_one(self, x: np.ndarray) -> float:
+        """The logit of one raw point ``x`` (3,), by matrix-vector products.
+
+        :meth:`_forward`'s network on the control loop's case (one point), a
+        third cheaper than a batch of one; equal to it to round-off (the
+        products sum in another order).
+        """
+        act = _ACT[self.activation][0]
+        key = (id(self.weights), id(self.in_mean), id(self.in_std))
+        cached = self.__dict__.get("_point_cache")
+        if cached is None or cached[0] != key:
+            layers = [(np.ascontiguousarray(WT.T), b) for WT, b in self.folded_layers()]
+            W, b = layers[-1]
+            cached = self.__dict__["_point_cache"] = (
+                key, layers[:-1], np.ascontiguousarray(W[0]), float(b[0]))
+        _, hidden, w_out, b_out = cached
+        h = x
+        for W, b in hidden:
+            h = act(W @ h + b)
+        return float(w_out @ h) + b_out
+
     def logit(self, ops: object) -> np.ndarray:
         """DNN2 logit ``log(p / (1 - p))`` for ``(n, 3)`` points, shape ``(n,)``.
 
@@ -372,7 +393,7 @@ class StabilityRegion:
                 cached = self.__dict__["_box"]
             if not self._inside_one(o[0].tolist(), cached[3]):
                 return np.array([-np.inf])
-            return self._forward(o, validate=False)[0] - lt
+            return np.array([self._logit_one(o[0]) - lt])
         z = self._forward(o, validate=False)[0] - lt
         if extrapolate:
             return z
