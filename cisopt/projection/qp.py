@@ -158,7 +158,16 @@ class LeanDNN2:
                 float(bk.i_max))
 
     def margins(self, pts: np.ndarray) -> np.ndarray:
-        """Margins of currents ``(m, 2)`` in one batched evaluation, shape ``(m,)``."""
+        """Margins of currents ``(m, 2)`` in one batched evaluation, shape ``(m,)``.
+
+        One point goes by matrix-vector products (a third of the cost of a
+        batch of one; equal to it to round-off).
+        """
+        if pts.shape[0] == 1:
+            h = np.tanh(np.dot(self._a_rows, pts[0]) + self._c0)
+            for _, b, W in self._hidden:
+                h = np.tanh(np.dot(W, h) + b)
+            return np.array([float(np.dot(self._w, h)) + self._b])
         h = np.tanh(pts @ self._a + self._c0)
         for WT, b, _ in self._hidden:
             h = np.tanh(h @ WT + b)
