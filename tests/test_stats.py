@@ -98,3 +98,91 @@ def test_bootstrap_is_seeded_and_refuses_mismatch():
         Bootstrap({"a": Scores(np.ones((2, 8)), "g")}, blocks=np.arange(8) % 2)
     with pytest.raises(ValueError, match="at least one played"):
         Scores(np.full((1, 3), np.nan))
+
+
+def _split_agent(rng, mean, ep, seeds, seed_sd=0.1, noise=0.05):
+    """An agent with ``seeds`` training runs; seed ``e % seeds`` plays episode ``e``."""
+    own = (np.arange(20)[None, :] % seeds) == np.arange(seeds)[:, None]
+    v = mean + rng.normal(0, seed_sd, (seeds, 1)) + ep + rng.normal(0, noise, (seeds, 20))
+    return np.where(own, v, np.nan)
+
+
+def test_mixed_seed_counts_hold_the_level():
+    """Each pair's clusters hold whole seeds of both sides: 4 vs 2 seeds, 5 vs untrained."""
+    rng = np.random.default_rng(11)
+    fp_42, fp_5u, n = 0, 0, 200
+    for t in range(n):
+        ep = rng.normal(0, 0.2, (1, 20))
+        a, b, c = (_split_agent(rng, 1.0, ep, 4), _split_agent(rng, 1.0, ep, 2),
+                   _split_agent(rng, 1.0, ep, 5))
+        u = 1.0 + ep + rng.normal(0, 0.05, (1, 20))  # not trained: episodes only
+        bs = Bootstrap({"a": Scores(a, "ga"), "b": Scores(b, "gb"), "c": Scores(c, "gc"),
+                        "u": Scores(u)}, n=20, seed=t, episodes=np.arange(20))
+        d = bs.difference("a", "b")
+        assert d["clusters"] == 2  # gcd(4, 2) blocks, each with whole seeds of both
+        fp_42 += d["significant"]
+        e = bs.difference("c", "u")
+        assert e["clusters"] == 5
+        fp_5u += e["significant"]
+    # the untrained side has no seed spread: its truth is its mean, c's spread is in the blocks
+    assert fp_42 / n <= 0.09 and fp_5u / n <= 0.09
+
+
+def test_two_one_run_agents_pair_by_episode_whatever_else_runs():
+    rng = np.random.default_rng(2)
+    ep = rng.normal(0, 0.2, (1, 20))
+    five = _split_agent(rng, 1.0, ep, 5)
+    x = 1.0 + ep + rng.normal(0, 0.05, (1, 20))
+    y = 1.1 + ep + rng.normal(0, 0.05, (1, 20))
+    bs = Bootstrap({"five": Scores(five, "g5"), "x": Scores(x, "gx"), "y": Scores(y, "gy")},
+                   n=20, episodes=np.arange(20))
+    d = bs.difference("y", "x")
+    assert d["clusters"] == 20 and d["significant"]
+    assert "given x's one training run" in d["note"] and "given y's" in d["note"]
+    assert d["p_value"] == pytest.approx(sps.ttest_1samp((y - x)[0], 0.0).pvalue, rel=1e-12)
+
+
+def test_coprime_seed_counts_are_not_testable():
+    rng = np.random.default_rng(4)
+    ep = rng.normal(0, 0.2, (1, 20))
+    bs = Bootstrap({"a": Scores(_split_agent(rng, 1.0, ep, 5), "ga"),
+                    "b": Scores(_split_agent(rng, 1.0, ep, 4), "gb")}, n=20,
+                   episodes=np.arange(20))
+    d = bs.difference("a", "b")
+    assert not d["significant"] and math.isnan(d["p_value"]) and d["clusters"] == 0
+    assert d["note"].startswith("not testable")
+    # crossed: 5 and 2 seeds cannot be paired seed by seed either
+    a = Scores(np.ones((5, 4)) + np.arange(5)[:, None], "ga")
+    b = Scores(np.ones((2, 4)), "gb")
+    d = Bootstrap({"a": a, "b": b}, n=20).difference("a", "b")
+    assert d["note"].startswith("not testable") and not d["significant"]
+    with pytest.raises(ValueError, match="cannot be paired"):
+        cluster_differences(a, b)
+
+
+def test_two_seed_interval_covers():
+    """S = 2 seeds: the t interval on the two blocks covers ~95 % (a bootstrap of 2: ~70 %)."""
+    rng = np.random.default_rng(9)
+    hits, n = 0, 300
+    for t in range(n):
+        ep = rng.normal(0, 0.2, (1, 20))
+        bs = Bootstrap({"a": Scores(_split_agent(rng, 1.0, ep, 2, seed_sd=0.1), "g")}, n=10,
+                       seed=t, episodes=np.arange(20))
+        lo, hi = bs.interval("a")
+        hits += lo <= 1.0 <= hi
+    assert 0.88 <= hits / n <= 0.99
+
+
+def test_fieller_ratio_interval_covers_away_from_one():
+    """The ratio's interval allows for the uncertainty of the denominator (ratio 2, 5 seeds)."""
+    rng = np.random.default_rng(5)
+    hits, n = 0, 300
+    for t in range(n):
+        ep = rng.normal(0, 0.05, (1, 20))
+        a = _split_agent(rng, 1.0, ep, 5, seed_sd=0.15)
+        b = _split_agent(rng, 0.5, ep, 5, seed_sd=0.15)
+        d = Bootstrap({"a": Scores(a, "ga"), "b": Scores(b, "gb")}, n=10,
+                      episodes=np.arange(20)).difference("a", "b")
+        lo, hi = d["ratio_ci_low"], d["ratio_ci_high"]
+        hits += (not math.isfinite(lo)) or lo <= 2.0 <= hi  # unbounded: covers
+    assert hits / n >= 0.90

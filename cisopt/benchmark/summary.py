@@ -67,12 +67,13 @@ def _unit_scores(unit: list[dict[str, Any]]) -> dict[str, float]:
 
 def score_tables(rows: list[dict[str, Any]], controllers: tuple[str, ...] | list[str]
                  ) -> tuple[dict[str, dict[str, Scores]], np.ndarray | None]:
-    """``{metric: {controller: Scores}}`` over (training seed, episode), and the blocks.
+    """``{metric: {controller: Scores}}`` over (training seed, episode), and the episodes.
 
-    The blocks (episode ``e`` in block ``e % S``, ``S`` the most seeds of
-    any agent) are returned for the ``split`` design (no agent's episode
-    played by two seeds), None for the ``crossed`` one. Controllers that
-    run the same trained agent share a seed group.
+    The episode numbers of the columns are returned for the ``split``
+    design (no agent's episode played by two seeds: seed ``e % S`` of an
+    ``S``-seed agent played episode ``e``), None for the ``crossed`` one
+    (:class:`~cisopt.benchmark.stats.Bootstrap`'s ``episodes``). Controllers
+    that run the same trained agent share a seed group.
     """
     present = [c for c in controllers if any(r["controller"] == c for r in rows)]
     episodes = sorted({r["episode"] for r in rows if r["controller"] in present})
@@ -94,8 +95,7 @@ def score_tables(rows: list[dict[str, Any]], controllers: tuple[str, ...] | list
         group = spec.agent if spec is not None and spec.agent else None
         for m in SCORED:
             tables[m][name] = Scores(vals[m], group)
-    blocks = np.array(episodes) % most if split and most > 1 else None
-    return tables, blocks
+    return tables, (np.array(episodes) if split and most > 1 else None)
 
 
 def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
@@ -120,8 +120,8 @@ def summarize(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     the caller has it already (:func:`~cisopt.benchmark.compare` passes the
     one it also gives :func:`differences`).
     """
-    tables, blocks = score_tables(rows, controllers) if scores is None else scores
-    boots = {m: Bootstrap(t, seed=seed, blocks=blocks) for m, t in tables.items()} \
+    tables, episodes = score_tables(rows, controllers) if scores is None else scores
+    boots = {m: Bootstrap(t, seed=seed, episodes=episodes) for m, t in tables.items()} \
         if tables[SCORED[0]] else {}
     out = []
     for name in controllers:
@@ -207,13 +207,13 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     """
     from cisopt.benchmark.evidence import stability_filtered
 
-    tables, blocks = score_tables(rows, controllers) if scores is None else scores
+    tables, episodes = score_tables(rows, controllers) if scores is None else scores
     if metric not in tables:
         raise ValueError(f"metric must be one of {', '.join(SCORED)}; got {metric!r}")
     table = tables[metric]
     if not table:
         return []
-    boot = Bootstrap(table, seed=seed, blocks=blocks)
+    boot = Bootstrap(table, seed=seed, episodes=episodes)
     pairs = []
     if reference in table:
         pairs += [(c, reference, "vs reference") for c in table if c != reference]
@@ -255,18 +255,40 @@ def markdown_table(summary: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _verdict(d: dict[str, Any]) -> str:
+    if d.get("note", "").startswith("not testable") or "; not testable" in d.get("note", ""):
+        return "not testable"
+    return "yes" if d["significant"] else "no"
+
+
+def _ratio_ci(d: dict[str, Any]) -> str:
+    lo, hi = d["ratio_ci_low"], d["ratio_ci_high"]
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "unbounded"
+    return f"{lo:.3f}, {hi:.3f}"
+
+
+def _p(d: dict[str, Any]) -> str:
+    return f"{d['p_value']:.3g}" if math.isfinite(d["p_value"]) else "-"
+
+
 def differences_table(diffs: list[dict[str, Any]]) -> str:
-    """:func:`differences` as a Markdown table (printed after the summary)."""
+    """:func:`differences` as a Markdown table (printed after the summary).
+
+    *clusters*: the independent units of the paired test (blocks of whole
+    training seeds, or episodes); *note*: when the test is conditional on
+    one training run, or cannot be made.
+    """
     if not diffs:
         return ""
-    lines = ["| comparison | a | b | a - b (Hz) [95 % CI] | a / b [95 % CI] | p | "
-             "significant |", "|---|---|---|---|---|---|---|"]
+    lines = ["| comparison | a | b | a - b (Hz) [95 % CI] | a / b [95 % CI] | p | clusters | "
+             "significant | note |", "|---|---|---|---|---|---|---|---|---|"]
     for d in diffs:
         lines.append(
             f"| {d['kind']} | {d['a']} | {d['b']} | {d['difference']:+.4f} "
             f"[{d['ci_low']:+.4f}, {d['ci_high']:+.4f}] | {d['ratio']:.3f} "
-            f"[{d['ratio_ci_low']:.3f}, {d['ratio_ci_high']:.3f}] | {d['p_value']:.3g} | "
-            f"{'yes' if d['significant'] else 'no'} |")
+            f"[{_ratio_ci(d)}] | {_p(d)} | {d['clusters']} | {_verdict(d)} | "
+            f"{d.get('note') or '-'} |")
     return "\n".join(lines)
 
 
@@ -348,7 +370,7 @@ def text_differences_table(diffs: list[dict[str, Any]]) -> str:
     headers = ["comparison", "a", "b", "a - b (Hz) [95% CI]", "a / b", "p", "signif."]
     rows = [[d["kind"], d["a"], d["b"],
              f"{d['difference']:+.4f} [{d['ci_low']:+.4f}, {d['ci_high']:+.4f}]",
-             f"{d['ratio']:.3f}", f"{d['p_value']:.3g}", "yes" if d["significant"] else "no"]
+             f"{d['ratio']:.3f}", _p(d), _verdict(d)]
             for d in diffs]
     return fixed_width(headers, rows, right={4, 5})
 
