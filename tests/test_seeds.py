@@ -103,13 +103,16 @@ def test_shipped_seed_folders_are_what_they_say():
 
     from cisopt.agents import agents_dir, load_shipped_policy, seed_policies, shipped_seeds
 
-    for name, projector in (("td3-limits", "limits"), ("safe-td3-bisection", "bisection")):
+    for name, projector, algorithm, least in (
+            ("td3-limits", "limits", "td3", 5), ("safe-td3-bisection", "bisection", "td3", 5),
+            ("td3-lagrangian", "limits", "td3-lagrangian", 2)):
         seeds = shipped_seeds(name)
-        assert len(seeds) >= 2, name
+        assert len(seeds) >= least and seeds == list(range(len(seeds))), name
         for k, path in seed_policies(agents_dir() / name):
             cfg = load_shipped_policy(name, seed=k).config
             assert (cfg["seed"], cfg["steps"], cfg["projector"]) == (k, 40_000, projector)
             assert cfg["region_penalty"] == 1.0
+            assert cfg.get("algorithm", "td3") == algorithm, (name, k)
             manifest = json.loads((path.parent / "manifest.json").read_text())
             assert manifest["seed"] == k and manifest["torch_threads"] == 1
             with (path.parent / "training_log.csv").open() as fh:

@@ -31,8 +31,8 @@ __all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "SEED_DESIGNS", "UNCERTAINTY_
 
 #: What a run of the ``nominal`` scenario without ``controllers`` runs, in table order.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
-    "no-ess", "droop", "droop+bisection", "td3-limits", "safe-td3-bisection", "safe-td3-nlp",
-    "safe-td3-qp", "safe-td3-safety-layer", "safe-td3-oracle", "mpc")
+    "no-ess", "droop", "droop+bisection", "td3-limits", "td3-lagrangian", "safe-td3-bisection",
+    "safe-td3-nlp", "safe-td3-qp", "safe-td3-safety-layer", "safe-td3-oracle", "mpc")
 #: What a run of another scenario (an uncertain grid) without ``controllers`` runs.
 UNCERTAINTY_CONTROLLERS: tuple[str, ...] = (
     "no-ess", "droop", "droop+bisection", "droop+margin", "droop+robust", "droop+adaptive",
@@ -46,8 +46,8 @@ def default_controllers(scenario: str) -> tuple[str, ...]:
     return DEFAULT_CONTROLLERS if scenario == "nominal" else UNCERTAINTY_CONTROLLERS
 
 #: The agents and the filters of the crossed comparison (``cisopt compare --cross``).
-CROSS_AGENTS: tuple[str, ...] = ("td3-limits", "safe-td3-bisection", "safe-td3-nlp",
-                                 "safe-td3-qp")
+CROSS_AGENTS: tuple[str, ...] = ("td3-limits", "td3-lagrangian", "safe-td3-bisection",
+                                 "safe-td3-nlp", "safe-td3-qp")
 CROSS_FILTERS: tuple[str, ...] = ("limits", "bisection", "nlp", "qp", "safety-layer",
                                   "oracle")
 

@@ -8,6 +8,8 @@ name                   controller                               filter
 ``droop+bisection``    the same droop                           bisection
 ``td3-limits``         TD3 trained with the operating limits    limits
                        only (the paper's Case 1)
+``td3-lagrangian``     TD3-Lagrangian: limits only, stability   limits
+                       learned as a cost (constrained RL)
 ``safe-td3-<proj>``    Safe-TD3 trained behind ``<proj>``       ``<proj>``
                        (bisection: the paper's Case 2; nlp; qp)
 ``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
@@ -180,6 +182,9 @@ for _name, _spec in (
                                        description="the droop behind the bisection filter")),
     ("td3-limits", ControllerSpec(_agent, "limits", "td3-limits",
                                   "TD3, operating limits only (paper Case 1)")),
+    ("td3-lagrangian", ControllerSpec(
+        _agent, "limits", "td3-lagrangian", "TD3-Lagrangian: operating limits only, leaving "
+        "S_tau learned as a cost with a Lagrange multiplier (constrained-RL baseline)")),
     ("safe-td3-bisection", ControllerSpec(_agent, "bisection", "safe-td3-bisection",
                                           "Safe-TD3 + bisection (paper Case 2)")),
     ("safe-td3-nlp", ControllerSpec(_agent, "nlp", "safe-td3-nlp",
