@@ -177,7 +177,7 @@ def test_fieller_ratio_interval_covers_away_from_one():
     """The ratio's interval allows for the uncertainty of the denominator (ratio 2, 5 seeds)."""
     rng = np.random.default_rng(5)
     hits, n = 0, 300
-    for t in range(n):
+    for _ in range(n):
         ep = rng.normal(0, 0.05, (1, 20))
         a = _split_agent(rng, 1.0, ep, 5, seed_sd=0.15)
         b = _split_agent(rng, 0.5, ep, 5, seed_sd=0.15)
