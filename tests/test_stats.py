@@ -12,6 +12,7 @@ from cisopt.benchmark.stats import Bootstrap, Scores, cluster_differences, iqm
 
 SPLIT = (np.arange(20)[None, :] % 5) == np.arange(5)[:, None]   # seed s plays episodes e % 5 == s
 BLOCKS = np.arange(20) % 5
+EPISODES = np.arange(20)  # 5-seed agents: their blocks are EPISODES % 5 == BLOCKS
 
 
 def _agent(rng, mean, episodes, seed_sd=0.1, noise=0.05, split=True):
@@ -27,7 +28,7 @@ def test_mean_interval_covers(split):
     for t in range(n):
         ep = rng.normal(0, 0.2, (1, 20))
         bs = Bootstrap({"a": Scores(_agent(rng, 1.0, ep, split=split), "g")}, n=500, seed=t,
-                       blocks=BLOCKS if split else None)
+                       episodes=EPISODES if split else None)
         lo, hi = bs.interval("a")
         hits += lo <= 1.0 <= hi
     assert 0.84 <= hits / n <= 1.0
@@ -43,7 +44,7 @@ def test_difference_test_holds_its_level_and_has_power():
         b = _agent(rng, 1.0, ep)
         c = _agent(rng, 1.4, ep)
         bs = Bootstrap({"a": Scores(a, "ga"), "b": Scores(b, "gb"), "c": Scores(c, "gc")},
-                       n=50, seed=t, blocks=BLOCKS)
+                       n=50, seed=t, episodes=EPISODES)
         d = bs.difference("b", "a")
         false_pos += d["significant"]
         cover += d["ci_low"] <= 0.0 <= d["ci_high"]
@@ -57,7 +58,7 @@ def test_difference_matches_scipy_paired_t():
     rng = np.random.default_rng(0)
     ep = rng.normal(0, 0.2, (1, 20))
     a, b = _agent(rng, 1.0, ep), _agent(rng, 1.1, ep)
-    d = Bootstrap({"a": Scores(a, "ga"), "b": Scores(b, "gb")}, n=100, blocks=BLOCKS)\
+    d = Bootstrap({"a": Scores(a, "ga"), "b": Scores(b, "gb")}, n=100, episodes=EPISODES)\
         .difference("b", "a")
     xa, xb = np.nanmean(a, axis=0), np.nanmean(b, axis=0)
     per_block = np.array([np.mean(xb[BLOCKS == k] - xa[BLOCKS == k]) for k in range(5)])
@@ -95,7 +96,7 @@ def test_bootstrap_is_seeded_and_refuses_mismatch():
     with pytest.raises(ValueError, match="same episodes"):
         Bootstrap({"a": s, "b": Scores(np.ones((1, 3)))})
     with pytest.raises(ValueError, match="played by one seed"):
-        Bootstrap({"a": Scores(np.ones((2, 8)), "g")}, blocks=np.arange(8) % 2)
+        Bootstrap({"a": Scores(np.ones((2, 8)), "g")}, episodes=np.arange(8))
     with pytest.raises(ValueError, match="at least one played"):
         Scores(np.full((1, 3), np.nan))
 

@@ -42,10 +42,16 @@ def write_csv(path: Path, rows: list[dict[str, Any]],
               columns: tuple[str, ...] | list[str] | None = None) -> Path:
     """Write ``rows`` as CSV with ``columns`` (default: the first row's keys); return ``path``."""
     with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(columns or (rows[0] if rows else [])))
-        w.writeheader()
-        w.writerows(rows)
+        _write_rows(fh, rows, columns)
     return path
+
+
+def _write_rows(fh: Any, rows: list[dict[str, Any]],
+                columns: tuple[str, ...] | list[str] | None = None, **kw: Any) -> None:
+    """A header and ``rows`` as CSV into ``fh`` (columns default: the first row's keys)."""
+    w = csv.DictWriter(fh, fieldnames=list(columns or (rows[0] if rows else [])), **kw)
+    w.writeheader()
+    w.writerows(rows)
 
 
 def write_json(path: Path, obj: Any) -> Path:
@@ -144,9 +150,7 @@ class CompareResult:
             return self._text()
         if format == "csv":
             fh = io.StringIO()
-            w = csv.DictWriter(fh, fieldnames=list(self.summary[0]), lineterminator="\n")
-            w.writeheader()
-            w.writerows(self.summary)
+            _write_rows(fh, self.summary, lineterminator="\n")
             return fh.getvalue().rstrip("\n")
         if format == "json":
             return json.dumps(json_safe({"summary": self.summary,
@@ -159,41 +163,34 @@ class CompareResult:
                 if math.isfinite(s.get("estimate_abs_err_mh", math.nan))]
 
     def _markdown(self) -> str:
-        text = markdown_table(self.summary)
-        cross = cross_table(self.summary)
-        if cross:
-            text += ("\n\nAgents x filters: mean max |df| (Hz) [95 % CI]; executed steps the "
-                     "eigenvalues call unstable:\n\n" + cross)
-        diffs = differences_table(self.differences)
-        if diffs:
-            text += ("\n\nDifferences in max |df| (paired by episode; 95 % intervals over "
-                     "training seeds and episodes):\n\n" + diffs)
-        est = self._estimates()
-        if est:
-            text += ("\n\n| controller | grid estimate: mean \\|Lg error\\| (mH) | steps whose "
-                     "interval holds the true Lg |\n|---|---|---|\n")
-            text += "\n".join(f"| {s['controller']} | {s['estimate_abs_err_mh']:.2f} | "
-                               f"{100 * s['estimate_coverage']:.1f} % |" for s in est)
-        return text
+        est = "\n".join(f"| {s['controller']} | {s['estimate_abs_err_mh']:.2f} | "
+                        f"{100 * s['estimate_coverage']:.1f} % |" for s in self._estimates())
+        return self._render(markdown_table, cross_table, differences_table,
+                            "| controller | grid estimate: mean \\|Lg error\\| (mH) | steps "
+                            "whose interval holds the true Lg |\n|---|---|---|\n" + est
+                            if est else "")
 
     def _text(self) -> str:
-        text = text_table(self.summary)
-        cross = text_cross_table(self.summary)
-        if cross:
+        est = self._estimates()
+        return self._render(text_table, text_cross_table, text_differences_table, fixed_width(
+            ["controller", "grid estimate: mean |Lg error| (mH)",
+             "steps whose interval holds the true Lg"],
+            [[s["controller"], f"{s['estimate_abs_err_mh']:.2f}",
+              f"{100 * s['estimate_coverage']:.1f} %"] for s in est], right={1, 2})
+            if est else "")
+
+    def _render(self, summary: Any, cross: Any, differences: Any, estimates: str) -> str:
+        """The summary, then the crossed, differences and grid-estimate tables that exist."""
+        text = summary(self.summary)
+        crossed = cross(self.summary)
+        if crossed:
             text += ("\n\nAgents x filters: mean max |df| (Hz) [95 % CI]; executed steps the "
-                     "eigenvalues call unstable:\n\n" + cross)
-        diffs = text_differences_table(self.differences)
+                     "eigenvalues call unstable:\n\n" + crossed)
+        diffs = differences(self.differences)
         if diffs:
             text += ("\n\nDifferences in max |df| (paired by episode; 95 % intervals over "
                      "training seeds and episodes):\n\n" + diffs)
-        est = self._estimates()
-        if est:
-            text += "\n\n" + fixed_width(
-                ["controller", "grid estimate: mean |Lg error| (mH)",
-                 "steps whose interval holds the true Lg"],
-                [[s["controller"], f"{s['estimate_abs_err_mh']:.2f}",
-                  f"{100 * s['estimate_coverage']:.1f} %"] for s in est], right={1, 2})
-        return text
+        return text + ("\n\n" + estimates if estimates else "")
 
     def save(self, output: str | Path, *, figures: bool | None = None) -> list[Path]:
         """Write results, summary, manifest (and figures) to ``output``; return the paths."""

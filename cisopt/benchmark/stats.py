@@ -103,8 +103,6 @@ class Bootstrap:
             seed ``e % S``). Each controller's blocks are then
             ``episodes % S`` of its own ``S``, and each pair's clusters are
             chosen from both (:meth:`pair_blocks`).
-        blocks: The split design with one block structure for every
-            controller with more than one seed (``episodes`` preferred).
 
     Example:
         >>> a = Scores(np.array([[1.0, 2.0, 3.0, 4.0]]))
@@ -116,8 +114,7 @@ class Bootstrap:
     """
 
     def __init__(self, scores: Mapping[str, Scores], *, n: int = N_BOOTSTRAP,
-                 seed: int = 0, blocks: np.ndarray | None = None,
-                 episodes: np.ndarray | None = None) -> None:
+                 seed: int = 0, episodes: np.ndarray | None = None) -> None:
         if not scores:
             raise ValueError("scores must name at least one controller")
         widths = {s.values.shape[1] for s in scores.values()}
@@ -125,17 +122,15 @@ class Bootstrap:
             raise ValueError(f"every controller must have the same episodes; got "
                              f"{sorted(widths)} episode columns")
         (n_ep,) = widths
-        for name, what in (("blocks", blocks), ("episodes", episodes)):
-            if what is not None and np.shape(what) != (n_ep,):
-                raise ValueError(f"{name} must give one entry per episode ({n_ep}); got shape "
-                                 f"{np.shape(what)}")
+        if episodes is not None and np.shape(episodes) != (n_ep,):
+            raise ValueError(f"episodes must give one entry per episode ({n_ep}); got shape "
+                             f"{np.shape(episodes)}")
         rng = np.random.default_rng(seed)
         self.scores = dict(scores)
         self.replicates: dict[str, np.ndarray] = {}
         self.n = n
-        self.blocks = None if blocks is None else np.asarray(blocks)
         self.episodes = None if episodes is None else np.asarray(episodes)
-        self.split = blocks is not None or episodes is not None
+        self.split = episodes is not None
         if self.split:
             for name, sc in self.scores.items():
                 if (np.isfinite(sc.values).sum(axis=0) > 1).any():
@@ -172,11 +167,7 @@ class Bootstrap:
 
     def _blocks_of(self, s: int) -> np.ndarray | None:
         """Blocks ``episode % s`` (None for ``s <= 1``: one cluster per episode)."""
-        if s <= 1:
-            return None
-        if self.episodes is not None:
-            return self.episodes % s
-        return self.blocks
+        return self.episodes % s if s > 1 else None
 
     def controller_blocks(self, name: str) -> np.ndarray | None:
         """The clusters of one controller's interval: its seeds' blocks, else episodes."""
@@ -203,9 +194,6 @@ class Bootstrap:
                 return None, False
         else:
             s = sa or sb
-        if s > 1 and self.episodes is None and self.blocks is not None \
-                and not (sa in (0, s) and sb in (0, s)):
-            return None, False  # one block structure given: only for S seeds
         return self._blocks_of(s), True
 
     # ------------------------------------------------------------ figures
@@ -223,9 +211,8 @@ class Bootstrap:
             sc = self.scores[name]
             x = np.nanmean(sc.values, axis=0)
             if blocks is not None:
-                m = np.array([np.nanmean(x[blocks == k]) for k in np.unique(blocks)])
-                m = m[np.isfinite(m)]
-                return _t_interval(m, confidence)
+                m = _block_means(x, blocks)
+                return _t_interval(m[np.isfinite(m)], confidence)
             played = np.isfinite(x)
             w = self._ep_w[:, played]
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -248,7 +235,7 @@ class Bootstrap:
         of ``mean(b)``; at ratio 1 it is the difference's test, so it
         excludes 1 exactly when the difference is significant; NaN where it
         is unbounded). ``note`` says when the test is conditional on one
-        training run, or cannot be made.
+        training run, or cannot be made (``testable`` False).
         """
         sa, sb = self.scores[a], self.scores[b]
         diff = sa.mean - sb.mean
@@ -262,7 +249,8 @@ class Bootstrap:
             testable = sa.n_seeds == sb.n_seeds or 1 in (sa.n_seeds, sb.n_seeds)
         out = {"a": a, "b": b, "difference": diff, "ci_low": math.nan, "ci_high": math.nan,
                "clusters": 0, "p_value": math.nan, "significant": False, "ratio": ratio,
-               "ratio_ci_low": math.nan, "ratio_ci_high": math.nan, "note": ""}
+               "ratio_ci_low": math.nan, "ratio_ci_high": math.nan, "testable": testable,
+               "note": ""}
         if not testable:
             out["note"] = (f"not testable: {sa.n_seeds} and {sb.n_seeds} training seeds "
                            "cannot be paired")
@@ -272,19 +260,18 @@ class Bootstrap:
         k = d.size
         out["clusters"] = k
         if k >= 2 and np.std(d) > 0:
-            se = float(np.std(d, ddof=1) / math.sqrt(k))
-            t = float(sps.t.ppf(0.5 + confidence / 2, k - 1))
             p = float(sps.ttest_1samp(d, 0.0).pvalue)
-            mid = float(np.mean(d))
-            out.update(ci_low=mid - t * se, ci_high=mid + t * se, p_value=p,
-                       significant=bool(p < 1 - confidence))
-            out["ratio_ci_low"], out["ratio_ci_high"] = _fieller(xa, xb, t)
+            out["ci_low"], out["ci_high"] = _t_interval(d, confidence)
+            out.update(p_value=p, significant=bool(p < 1 - confidence))
+            out["ratio_ci_low"], out["ratio_ci_high"] = _fieller(xa, xb,
+                                                                 _t_quantile(k, confidence))
         else:  # the same difference in every cluster (or one cluster): no spread to test
             mid = float(np.mean(d)) if k else math.nan
             out.update(ci_low=mid, ci_high=mid)
             if k >= 2 and mid == 0.0:
                 out.update(p_value=1.0, ratio_ci_low=1.0, ratio_ci_high=1.0)
             else:
+                out["testable"] = False
                 notes.append("not testable: the same difference in every cluster" if k >= 2
                              else "not testable: one cluster")
         out["note"] = "; ".join(notes)
@@ -299,9 +286,7 @@ def cluster_means(a: Scores, b: Scores, blocks: np.ndarray | None = None, *,
     if split or (va.shape[0] == vb.shape[0] == 1):
         xa, xb = np.nanmean(va, axis=0), np.nanmean(vb, axis=0)
         if blocks is not None:
-            ids = np.unique(blocks)
-            xa = np.array([np.nanmean(xa[blocks == k]) for k in ids])
-            xb = np.array([np.nanmean(xb[blocks == k]) for k in ids])
+            xa, xb = _block_means(xa, blocks), _block_means(xb, blocks)
         ok = np.isfinite(xa) & np.isfinite(xb)
         return xa[ok], xb[ok]
     k = max(va.shape[0], vb.shape[0])
@@ -334,13 +319,22 @@ def cluster_differences(a: Scores, b: Scores, blocks: np.ndarray | None = None) 
     return xa - xb
 
 
+def _block_means(x: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """The mean of ``x`` over each block (in the order of ``np.unique(blocks)``)."""
+    return np.array([np.nanmean(x[blocks == k]) for k in np.unique(blocks)])
+
+
 def _t_interval(m: np.ndarray, confidence: float) -> tuple[float, float]:
     """Student's t interval of the mean of the cluster means ``m``."""
     if m.size < 2:
         return (float(m[0]), float(m[0])) if m.size else (math.nan, math.nan)
-    half = float(sps.t.ppf(0.5 + confidence / 2, m.size - 1)) * float(
-        np.std(m, ddof=1)) / math.sqrt(m.size)
+    half = _t_quantile(m.size, confidence) * float(np.std(m, ddof=1)) / math.sqrt(m.size)
     return float(m.mean()) - half, float(m.mean()) + half
+
+
+def _t_quantile(k: int, confidence: float) -> float:
+    """The two-sided Student t quantile of ``confidence`` on ``k - 1`` degrees of freedom."""
+    return float(sps.t.ppf(0.5 + confidence / 2, k - 1))
 
 
 def _fieller(x: np.ndarray, y: np.ndarray, t: float) -> tuple[float, float]:

@@ -256,7 +256,7 @@ def markdown_table(summary: list[dict[str, Any]]) -> str:
 
 
 def _verdict(d: dict[str, Any]) -> str:
-    if d.get("note", "").startswith("not testable") or "; not testable" in d.get("note", ""):
+    if not d.get("testable", True):
         return "not testable"
     return "yes" if d["significant"] else "no"
 
