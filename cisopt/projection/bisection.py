@@ -56,6 +56,7 @@ import numpy as np
 
 from cisopt.errors import InvalidParameterError
 from cisopt.projection.base import Bounds, HookResult, Projector
+from cisopt.projection.cbackend import BACKENDS, CBackend
 from cisopt.projection.rays import (
     FEAS_TOL,
     KAPPA,
@@ -72,14 +73,11 @@ __all__ = ["BACKENDS", "BisectionProjector", "SEARCHES"]
 
 #: Radius searches of :class:`BisectionProjector`.
 SEARCHES = ("illinois", "halving", "paper")
-#: Backends of :class:`BisectionProjector`'s search: numpy, the compiled C filter
-#: (:mod:`cisopt.projection.cbackend`), or C where a compiler is found.
-BACKENDS = ("numpy", "c", "auto")
 #: Batch size from which the ray searches step all points in lockstep.
 VECTOR_MIN = 8
 
 
-class BisectionProjector(Projector):
+class BisectionProjector(CBackend, Projector):
     """The paper's ray projection: radius search along directions from the tentative point.
 
     Args:
@@ -166,68 +164,9 @@ class BisectionProjector(Projector):
         self.reset()
         self._set_backend(backend)
 
-    def _set_backend(self, backend: str) -> None:
-        """Check ``backend`` and load the compiled library it asks for."""
-        if backend not in BACKENDS:
-            raise InvalidParameterError(f"backend must be one of {BACKENDS}; got {backend!r}")
-        self.backend = backend
-        #: The backend that answers the search (``"numpy"`` or ``"c"``), and why for ``auto``.
-        self.backend_used = "numpy"
-        self.backend_reason = ""
-        self._clib = None
-        if backend == "numpy":
-            return
-        from cisopt.projection.export_c import check_exportable, find_c_compiler
-
-        why = ""
-        try:
-            check_exportable(self)
-        except InvalidParameterError as exc:
-            why = f"the compiled backend implements what export_c does: {exc}"
-        cc = find_c_compiler()
-        if not why and cc is None:
-            why = "no C compiler found (looked for cc, gcc and clang on PATH)"
-        if why:
-            if backend == "c":
-                raise InvalidParameterError(f"backend='c' is not available: {why}")
-            self.backend_reason = why
-            return
-        self._compiler = cc
-        self._clib = self._load_clib()
-        self.backend_used = "c"
-
-    def _load_clib(self):
-        from cisopt.projection.cbackend import load_library
-
-        return load_library(self, self._compiler)
-
-    def _region_changed(self) -> None:
-        """A new region: the compiled backend loads (or builds) that region's library."""
-        if self._clib is not None:
-            memo = self.__dict__.setdefault("_clib_memo", {})  # per region object
-            hit = memo.get(id(self.region))
-            if hit is None or hit[0] is not self.region:
-                hit = memo[id(self.region)] = (self.region, self._load_clib())
-            self._clib = hit[1]
-
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(search={self.search!r}, backend={self.backend!r}, "
                 f"backend_used={self.backend_used!r})")
-
-    def __getstate__(self) -> dict:
-        """Picklable (joblib workers): the loaded library is left out and reloaded."""
-        state = self.__dict__.copy()
-        state["_clib"] = None
-        state.pop("_clib_memo", None)
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self.__dict__.setdefault("backend", "numpy")  # pickled before backends existed
-        self.__dict__.setdefault("backend_used", "numpy")
-        self.__dict__.setdefault("backend_reason", "")
-        if self.backend_used == "c":
-            self._clib = self._load_clib()
 
     def reset(self) -> None:
         """Restore the initial anchors and the random stream (what ``update_anchors`` changes)."""

@@ -40,10 +40,15 @@ from typing import Any
 
 import numpy as np
 
-from cisopt.errors import CisoptError, InvalidOperatingPointError
+from cisopt.errors import CisoptError, InvalidOperatingPointError, InvalidParameterError
 from cisopt.projection.base import Status
 
-__all__ = ["CFilterLibrary", "build_count", "cache_key", "cache_root", "load_library"]
+__all__ = ["BACKENDS", "CBackend", "CFilterLibrary", "build_count", "cache_key", "cache_root",
+           "load_library"]
+
+#: Backends of a projector's search (``bisection``, ``qp``): numpy, the compiled C filter,
+#: or C where a compiler is found and the settings are exportable.
+BACKENDS = ("numpy", "c", "auto")
 
 _LIB_STEM = "libcis_filter"
 _BUILD_JSON = "build.json"
@@ -91,16 +96,15 @@ def _key_doc(projector: Any, compiler: str) -> dict[str, Any]:
     import cisopt
 
     ex = importlib.import_module("cisopt.projection.export_c")  # the module, not the function
+    qp = importlib.import_module("cisopt.projection.export_qp")
 
     templates = hashlib.sha256("\0".join(
-        (ex._HEADER, ex._SOURCE, ex._GLUE_DENSE, ex._DENSE_C, ex._DENSE_H)).encode()).hexdigest()
+        (ex._HEADER, ex._SOURCE, ex._GLUE_DENSE, ex._DENSE_C, ex._DENSE_H, ex._BISECTION_HOOK,
+         qp.QP_SOURCE, qp.QP_API)).encode()).hexdigest()
     return {
-        "region_sha256": projector.region.sha256, "tau": repr(projector.tau),
+        "region_sha256": projector.region.sha256,
         "limits": {k: repr(v) for k, v in asdict(projector.limits).items()},
-        "settings": {k: repr(getattr(projector, k)) for k in ex.EXPORTABLE_SETTINGS},
-        "seed": repr(projector.seed), "fan": np.asarray(projector._fan, float).tobytes().hex(),
-        "anchors": repr(np.asarray(projector.anchors, float).tolist()),
-        "margins": [repr(projector.current_margin), repr(projector.logit_margin)],
+        "settings": ex.export_settings(projector),
         "cisopt": cisopt.__version__, "templates": templates, "network": "dense",
         "compiler": compiler, "cflags": [*ex.CFLAGS, *ex.NATIVE_FLAGS, "-shared", "-fPIC"],
         "cpu": _cpu_id(),
@@ -208,6 +212,79 @@ def load_library(projector: Any, compiler: str) -> CFilterLibrary:
     return lib
 
 
+class CBackend:
+    """The ``backend`` option of a projector whose search has a C export (a mixin).
+
+    ``"numpy"`` (the default), ``"c"`` (the projector's C export, compiled once
+    into the cache and loaded with ctypes; refused, with the reason, where its
+    settings are not exportable or no compiler is found) or ``"auto"`` (``"c"``
+    where it is available, else ``"numpy"``; :attr:`backend_reason` says why).
+    The subclass calls :meth:`_set_backend` at the end of its ``__init__`` and
+    answers its search with :attr:`_clib` where it is not None. Validation, the
+    final check and the fallback chain stay the base class's in Python.
+    """
+
+    backend: str = "numpy"
+    #: The backend that answers the search (``"numpy"`` or ``"c"``).
+    backend_used: str = "numpy"
+    #: Why ``auto`` chose numpy (empty otherwise).
+    backend_reason: str = ""
+    _clib: CFilterLibrary | None = None
+
+    def _set_backend(self, backend: str) -> None:
+        """Check ``backend`` and load the compiled library it asks for."""
+        if backend not in BACKENDS:
+            raise InvalidParameterError(f"backend must be one of {BACKENDS}; got {backend!r}")
+        self.backend = backend
+        self.backend_used = "numpy"
+        self.backend_reason = ""
+        self._clib = None
+        if backend == "numpy":
+            return
+        from cisopt.projection.export_c import check_exportable, find_c_compiler
+
+        why = ""
+        try:
+            check_exportable(self)
+        except InvalidParameterError as exc:
+            why = f"the compiled backend implements what export_c does: {exc}"
+        cc = find_c_compiler()
+        if not why and cc is None:
+            why = "no C compiler found (looked for cc, gcc and clang on PATH)"
+        if why:
+            if backend == "c":
+                raise InvalidParameterError(f"backend='c' is not available: {why}")
+            self.backend_reason = why
+            return
+        self._compiler = cc
+        self._clib = load_library(self, cc)
+        self.backend_used = "c"
+
+    def _region_changed(self) -> None:
+        """A new region: the compiled backend loads (or builds) that region's library."""
+        if self._clib is not None:
+            memo = self.__dict__.setdefault("_clib_memo", {})  # per region object
+            hit = memo.get(id(self.region))
+            if hit is None or hit[0] is not self.region:
+                hit = memo[id(self.region)] = (self.region, load_library(self, self._compiler))
+            self._clib = hit[1]
+
+    def __getstate__(self) -> dict:
+        """Picklable (joblib workers): the loaded library is left out and reloaded."""
+        state = self.__dict__.copy()
+        state["_clib"] = None
+        state.pop("_clib_memo", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.__dict__.setdefault("backend", "numpy")  # pickled before backends existed
+        self.__dict__.setdefault("backend_used", "numpy")
+        self.__dict__.setdefault("backend_reason", "")
+        if self.backend_used == "c":
+            self._clib = load_library(self, self._compiler)
+
+
 class CFilterLibrary:
     """A loaded C filter: the whole filter, and the search alone (the projector's hook).
 
@@ -235,6 +312,16 @@ class CFilterLibrary:
         f = lib.cis_filter_search_many
         f.argtypes = [ctypes.c_int, _PD, _PD, _PD, _PD, _PD, _D, _PD, _PI, _PL]
         f.restype = None
+        #: Whether the library has the qp search (a qp export).
+        self.has_qp = hasattr(lib, "cis_filter_qp_search")
+        if self.has_qp:
+            f = lib.cis_filter_qp_search
+            f.argtypes = [_D, _D, _D, _D, _D, _D, _D, _PD, _PL]
+            f.restype = ctypes.c_int
+            f = lib.cis_filter_qp_search_many
+            f.argtypes = [ctypes.c_int, _PD, _PD, _PD, _PD, _PD, _D, _PD, _PI, _PL]
+            f.restype = None
+            self._qp_search = lib.cis_filter_qp_search
         self._lib = lib
         self._project = lib.cis_filter_project
         self._search = lib.cis_filter_search
@@ -289,6 +376,31 @@ class CFilterLibrary:
         """``cis_filter_search``: ``(ok, x0, x1, evaluations, iterations)``; ok 1, 0 or 2."""
         ok = self._search(u0, u1, vd, id_lo, id_hi, iq_max, i_max, self._out, self._counts)
         return ok, self._out[0], self._out[1], self._counts[0], self._counts[1]
+
+    def qp_search_one(self, u0: float, u1: float, vd: float, id_lo: float, id_hi: float,
+                      iq_max: float, i_max: float) -> tuple[int, float, float, int, int]:
+        """``cis_filter_qp_search``: ``(code, x0, x1, evaluations, QPs)``.
+
+        Code 1: found; 2: the Python search raises here; 11-14: failed
+        (:data:`~cisopt.projection.export_qp.QP_FAILURES`).
+        """
+        code = self._qp_search(u0, u1, vd, id_lo, id_hi, iq_max, i_max, self._out,
+                               self._counts)
+        return code, self._out[0], self._out[1], self._counts[0], self._counts[1]
+
+    def qp_search_many(self, u: np.ndarray, vd: np.ndarray, id_lo: np.ndarray,
+                       id_hi: np.ndarray, iq_max: np.ndarray, i_max: float):
+        """``cis_filter_qp_search_many``: ``(x (n, 2), code (n,), evals (n,), QPs (n,))``."""
+        arrs = [np.ascontiguousarray(x, dtype=float) for x in (u, vd, id_lo, id_hi, iq_max)]
+        n = arrs[1].size
+        x = np.empty((n, 2))
+        code = np.empty(n, dtype=np.intc)
+        counts = np.empty((n, 2), dtype="l")  # C long
+        self._lib.cis_filter_qp_search_many(n, *(a.ctypes.data_as(_PD) for a in arrs),
+                                            float(i_max), x.ctypes.data_as(_PD),
+                                            code.ctypes.data_as(_PI),
+                                            counts.ctypes.data_as(_PL))
+        return x, code, counts[:, 0].astype(int), counts[:, 1].astype(int)
 
     def search_many(self, u: np.ndarray, vd: np.ndarray, id_lo: np.ndarray, id_hi: np.ndarray,
                     iq_max: np.ndarray, i_max: float):

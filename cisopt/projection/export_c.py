@@ -99,8 +99,9 @@ from cisopt.errors import (
 from cisopt.projection.base import CHECK_TOL, EXACT_TOL, Guarantee, Projector, Status, _batch_values
 from cisopt.projection.rays import FEAS_TOL, KAPPA
 
-__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "TANH_MAX_ULP",
-           "check_exportable", "compile_c", "export_c", "find_c_compiler", "run_c", "time_c"]
+__all__ = ["CFLAGS", "NATIVE_FLAGS", "CExport", "NETWORK_FORMS", "QP_EXPORTABLE_SETTINGS",
+           "TANH_MAX_ULP", "check_exportable", "compile_c", "export_c", "export_settings",
+           "find_c_compiler", "run_c", "time_c"]
 
 #: Compiler flags of :func:`compile_c` and the written Makefile. ``-ffp-contract=off``
 #: keeps ``a * b + c`` two roundings (as in Python) where the target has FMA.
@@ -125,6 +126,12 @@ EXPORTABLE_SETTINGS: dict[str, Any] = {
     "search": "illinois", "refine": 2, "fan_rounds": 2, "n_directions": 16, "eps_r": 5e-3,
     "max_iter": 30, "update_anchors": False,
 }
+#: The settings of an exportable ``qp`` projector (the others may take any value).
+QP_EXPORTABLE_SETTINGS: dict[str, Any] = {"global_step": True, "n_verify": 0,
+                                          "multistart": False}
+#: The ``qp`` settings the exported C embeds.
+QP_SETTINGS = ("max_sqp", "delta", "tol", "trust_radius", "n_rays", "n_radii", "n_segment",
+               "n_verify", "global_step", "multistart")
 _NET = "cis_dnn2"  # basename of the CasADi-generated network
 _HARNESS = "cis_harness"  # the compiled harness executable
 _SOURCES = ("harness.c", "cis_filter.c", f"{_NET}.c")
@@ -162,16 +169,33 @@ class CExport:
 
 
 # ------------------------------------------------------------------ export
-def check_exportable(projector: object) -> None:
-    """Refuse anything but a default-mode :class:`BisectionProjector`, naming the setting."""
+def _is_qp(projector: object) -> bool:
     from cisopt.projection.registry import PROJECTORS
 
-    # the class registered as 'bisection' (a built-in; not imported here, which would make
-    # bisection -> export_c -> bisection a cycle: bisection's backend="c" builds this export)
+    return type(projector) is PROJECTORS["qp"]
+
+
+def check_exportable(projector: object) -> None:
+    """Refuse anything but a default-mode ``bisection`` or ``qp`` projector, naming the setting.
+
+    ``bisection``: :data:`EXPORTABLE_SETTINGS`, the origin as the only anchor,
+    no fallback projector. ``qp``: :data:`QP_EXPORTABLE_SETTINGS` (the global
+    step without the verification ring or the multi-start; any sizes and
+    tolerances), and a fallback projector that is an exportable ``bisection``
+    on the same region, limits and tau, or none.
+    """
+    from cisopt.projection.registry import PROJECTORS
+
+    # the classes registered as 'bisection' and 'qp' (built-ins; not imported here, which
+    # would make bisection -> export_c -> bisection a cycle: backend="c" builds this export)
+    if _is_qp(projector):
+        _check_qp_exportable(projector)
+        return
     if type(projector) is not PROJECTORS["bisection"]:
         raise InvalidParameterError(
-            "export_c exports the 'bisection' projector (BisectionProjector, as "
-            f"make_projector('bisection') builds it); got {type(projector).__name__}")
+            "export_c exports the 'bisection' and 'qp' projectors (BisectionProjector, "
+            "QPProjector, as make_projector builds them); got "
+            f"{type(projector).__name__}")
     for name, want in EXPORTABLE_SETTINGS.items():
         got = getattr(projector, name)
         if got != want:
@@ -199,6 +223,53 @@ def check_exportable(projector: object) -> None:
     if projector._fan.shape != (projector.n_directions, 2):
         raise InvalidParameterError(f"the projector's fan has shape {projector._fan.shape}; "
                                     f"expected ({projector.n_directions}, 2)")
+
+
+def _check_qp_exportable(p: Any) -> None:
+    for name, want in QP_EXPORTABLE_SETTINGS.items():
+        got = getattr(p, name)
+        if got != want:
+            raise InvalidParameterError(
+                f"export_c implements the qp projector with {name}={want!r} only; got "
+                f"{name}={got!r}")
+    if p.guarantee is not Guarantee.STABILITY:
+        raise InvalidParameterError(f"export_c needs guarantee STABILITY; got {p.guarantee}")
+    if p.region.activation != "tanh":
+        raise InvalidParameterError(f"export_c needs tanh hidden layers; got activation="
+                                    f"{p.region.activation!r}")
+    fb = p.fallback
+    if fb is None:
+        return
+    try:
+        check_exportable(fb)
+    except InvalidParameterError as exc:
+        raise InvalidParameterError(f"the qp projector's fallback projector: {exc}") from None
+    if _is_qp(fb) or fb.region is not p.region or fb.tau != p.tau or fb.limits != p.limits:
+        raise InvalidParameterError(
+            "export_c needs the qp projector's fallback to be a bisection projector on the same "
+            "region, limits and tau (as make_projector('qp') composes it), or none")
+
+
+def export_settings(projector: Any) -> dict[str, Any]:
+    """What the exported C of ``projector`` depends on beyond the region and the limits.
+
+    Exact (``repr`` of every float): the compiled backend's cache key hashes it.
+    """
+    p = projector
+
+    def bisection(b: Any) -> dict[str, Any]:
+        return {"settings": {k: repr(getattr(b, k)) for k in EXPORTABLE_SETTINGS},
+                "seed": repr(b.seed), "fan": np.asarray(b._fan, float).tobytes().hex(),
+                "anchors": repr(np.asarray(b.anchors, float).tolist())}
+
+    doc: dict[str, Any] = {"method": p.name, "tau": repr(p.tau),
+                           "margins": [repr(p.current_margin), repr(p.logit_margin)]}
+    if _is_qp(p):
+        doc["qp"] = {k: repr(getattr(p, k)) for k in QP_SETTINGS}
+        doc["fallback"] = None if p.fallback is None else bisection(p.fallback)
+    else:
+        doc.update(bisection(p))
+    return doc
 
 
 def _network_functions(region: Any, network: str):
@@ -273,7 +344,18 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
                                     f"{network!r}{did_you_mean(str(network), NETWORK_FORMS)}")
     import cisopt
 
-    p: Any = projector  # a BisectionProjector (checked above)
+    qp: Any = projector if _is_qp(projector) else None
+    if qp is not None and network != "dense":
+        raise InvalidParameterError(
+            "export_c of the qp projector needs network='dense' (its SQP uses the dense "
+            f"network's Hessian, cis_dnn2_hess); got network={network!r}")
+    # the bisection: the projector itself, or the qp's fallback stage (the settings of the
+    # ray search compiled beside the qp; without a fallback the search is not called)
+    p: Any = projector
+    if qp is not None:
+        from cisopt.projection.registry import PROJECTORS
+
+        p = qp.fallback or PROJECTORS["bisection"](qp.region, qp.limits, tau=qp.tau)
     region, lim = p.region, p.limits
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -315,8 +397,25 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
     settings = {name: getattr(p, name) for name in EXPORTABLE_SETTINGS} | {
         "seed": p.seed, "anchors": p.anchors.tolist(), "fallback": None}
     n_lat, m_it = lattice.shape[0], p.max_iter
-    max_logit = (1 + 1 + 1 + m_it + p.refine * (1 + m_it)
-                 + p.fan_rounds * (p.n_directions + m_it) + 1 + n_lat)
+    max_rays = 1 + 1 + m_it + p.refine * (1 + m_it) + p.fan_rounds * (p.n_directions + m_it)
+    max_logit, max_grad = 1 + max_rays + 1 + n_lat, p.refine
+    hook, hook_api = _BISECTION_HOOK, ""
+    method, search_desc = "bisection", "the ray search's answer"
+    if qp is not None:
+        from cisopt.projection.export_qp import QP_API, QP_SOURCE, qp_substitutions
+
+        hook = string.Template(QP_SOURCE).substitute(qp_substitutions(qp, _c))
+        hook_api, method = QP_API, "qp"
+        search_desc = ("the SQP's answer (the global step's screens, then the local solves, "
+                       "each QP in closed form)")
+        # the screens, two local solves (a start, one step, a check per SQP iteration, the
+        # backtracking), then the fallback bisection
+        local = 1 + 2 * qp.max_sqp + 1 + 24
+        max_logit += (qp.n_segment + 1 + qp.n_rays * qp.n_radii + 2 * local
+                      + (max_rays if qp.fallback is not None else 0))
+        max_grad += 2 * (1 + qp.max_sqp)
+        settings = {name: getattr(qp, name) for name in QP_SETTINGS} | {
+            "fallback": None if qp.fallback is None else settings}
     subs = {
         "sha": sha, "tau": _c(p.tau), "logit_tau": _c(p.logit_tau),
         "version": cisopt.__version__, "network": network, "net_desc": _comment(net_desc),
@@ -337,7 +436,8 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
         "dom_id_hi": _c(dom[1, 1]), "dom_iq_lo": _c(dom[2, 0]), "dom_iq_hi": _c(dom[2, 1]),
         "fan": _c_points(p._fan), "anchors": _c_points(p.anchors),
         "lattice": _c_points(lattice), "net": _NET, "max_logit": str(max_logit),
-        "max_grad": str(p.refine), "cflags": " ".join(CFLAGS),
+        "max_grad": str(max_grad), "cflags": " ".join(CFLAGS), "hook": hook,
+        "hook_api": hook_api, "method": method, "search_desc": search_desc,
         "st_unchanged": str(int(Status.UNCHANGED)), "st_projected": str(int(Status.PROJECTED)),
         "st_fallback": str(int(Status.FALLBACK)), "st_infeasible": str(int(Status.INFEASIBLE)),
     }
@@ -355,13 +455,13 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
     from cisopt.manifest import build_manifest, json_default
 
     manifest = build_manifest(kind="c-filter", seed=p.seed, config={
-        "method": p.name, "settings": settings, "tau": p.tau, "logit_tau": p.logit_tau,
+        "method": method, "settings": settings, "tau": p.tau, "logit_tau": p.logit_tau,
         "region_sha256": sha, "domain": region.domain, "limits": asdict(lim),
         "current_margin": p.current_margin, "logit_margin": p.logit_margin,
         "exact_tol": EXACT_TOL, "check_tol": CHECK_TOL, "feas_tol": FEAS_TOL, "kappa": KAPPA,
         "network": network, "network_c": net_info, "casadi_work": sizes,
         "cflags": list(CFLAGS),
-        "max_network_evaluations": {"logit": max_logit, "gradient": p.refine},
+        "max_network_evaluations": {"logit": max_logit, "gradient": max_grad},
         "files": [path.name for path in (*paths.values(), out / f"{_NET}.c",
                                          out / f"{_NET}.h")],
     })
@@ -532,12 +632,12 @@ _HEADER = r"""/* cis_filter.h - deployable CIS safety filter (cisopt $version; d
  *
  * cis_filter_project() maps a tentative action (P in W, Q in var) at the
  * measured d-axis voltage vd (V) into the admissible set A_op and S_tau, exactly
- * as cisopt's Python projector make_projector("bisection").project() does for
+ * as cisopt's Python projector make_projector("$method").project() does for
  * one action (to round-off of the network evaluation).
  *
  * region sha256:  $sha
  * tau:            $tau  (logit tau $logit_tau)
- * projector:      bisection; $settings
+ * projector:      $method; $settings
  * limits:         $limits
  * network:        $net_desc
  * cisopt version: $version
@@ -554,7 +654,7 @@ extern "C" {
 /* Status codes (cisopt.projection.Status). */
 #define CIS_FILTER_UNCHANGED $st_unchanged  /* admissible: returned exactly as given */
 #define CIS_FILTER_PROJECTED $st_projected  /* moved into the admissible set (with margins) */
-#define CIS_FILTER_FALLBACK $st_fallback    /* search failed: nearest admissible lattice point */
+#define CIS_FILTER_FALLBACK $st_fallback    /* search failed: the fallback projector or lattice */
 #define CIS_FILTER_INFEASIBLE $st_infeasible  /* nothing admissible: zero power */
 #define CIS_FILTER_BAD_INPUT (-1)  /* non-finite P, Q or vd, vd <= 0, or soc outside its limits */
 
@@ -583,7 +683,7 @@ int cis_filter_search(double u0, double u1, double vd, double id_lo, double id_h
 void cis_filter_search_many(int n, const double *u, const double *vd, const double *id_lo,
                             const double *id_hi, const double *iq_max, double i_max, double *x,
                             int *ok, long *counts);
-
+$hook_api
 #ifdef __cplusplus
 } /* extern "C" */
 #endif
@@ -1052,6 +1152,7 @@ static int cis_fallback(const cis_bounds *b, double u0, double u1, double x[2])
     return CIS_FILTER_INFEASIBLE;
 }
 
+$hook
 /* ---- Projector.project for one action */
 int cis_filter_project(double P, double Q, double vd, double soc, double out[2])
 {
@@ -1099,14 +1200,20 @@ int cis_filter_project(double P, double Q, double vd, double soc, double out[2])
     box[1] = py_min(b.id_hi, CIS_DOM_ID_HI);
     box[2] = py_max(-b.iq_max, CIS_DOM_IQ_LO);
     box[3] = py_min(b.iq_max, CIS_DOM_IQ_HI);
-    ok = cis_rays_one(u0, u1, vd, box, b.i_max, x) == 1;
+    ok = cis_hook(u0, u1, vd, &b, box, x);
     ok = ok && isfinite(x[0]) && isfinite(x[1]);
-    /* 3. the hard guarantee: the final check, then the fallback lattice */
+    /* 3. the hard guarantee: the final check, then the fallback chain (the fallback
+     * projector where one is composed, then the lattice) */
     if (ok && cis_contains(&b, x[0], x[1], CIS_CHECK_TOL)
         && cis_region_margin(vd, x[0], x[1]) - CIS_LOGIT_MARGIN >= 0.0) {
         out[0] = x[0] * vd;
         out[1] = x[1] * vd;
         return CIS_FILTER_PROJECTED;
+    }
+    if (cis_hook_fallback(u0, u1, vd, &b, box, x)) {
+        out[0] = x[0] * vd;
+        out[1] = x[1] * vd;
+        return CIS_FILTER_FALLBACK;
     }
     st = cis_fallback(&b, u0, u1, x);
     out[0] = x[0] * vd;
@@ -1274,8 +1381,8 @@ clean:
 
 _README = """# CIS safety filter in C
 
-Generated by cisopt $version from the `bisection` projector
-(`make_projector("bisection")`) and the stability region with sha256
+Generated by cisopt $version from the `$method` projector
+(`make_projector("$method")`) and the stability region with sha256
 `$sha` (tau = $tau). Settings: $settings.
 
 ## What it guarantees
@@ -1286,10 +1393,11 @@ does (the results agree to round-off of the network evaluation):
 
 - `CIS_FILTER_UNCHANGED` (0): `out = (P, Q)` exactly; the action lies in A_op
   (to 1e-9 A) and DNN2 logit >= logit tau in the region's domain.
-- `CIS_FILTER_PROJECTED` (1): the ray search's answer, checked: inside A_op
+- `CIS_FILTER_PROJECTED` (1): $search_desc, checked: inside A_op
   shrunk by $current_margin A (to $check_tol A) and logit >= logit tau + $logit_margin.
-- `CIS_FILTER_FALLBACK` (2): the search failed that check; the nearest point of
-  the fixed polar lattice that passes it.
+- `CIS_FILTER_FALLBACK` (2): the search failed that check; the composed fallback
+  projector's answer where there is one and it passes the check, else the nearest
+  point of the fixed polar lattice that passes it.
 - `CIS_FILTER_INFEASIBLE` (3): zero power; vd outside [$v_min, $v_max] V, or
   nothing admissible found.
 - `CIS_FILTER_BAD_INPUT` (-1): zero power; non-finite P, Q or vd, vd <= 0, or
@@ -1301,8 +1409,8 @@ over dt = $dt s. The stability statement is the learned one (DNN2 >= tau),
 not an eigenvalue certificate.
 
 Every call is bounded: at most $max_logit network (logit) evaluations (points) and
-$max_grad gradient evaluations, no dynamic allocation (C99 + libm; `qsort` from
-the C library), no recursion. The network's work arrays are static: the filter
+$max_grad gradient (and, for qp, Hessian) evaluations, no dynamic allocation (C99 +
+libm; `qsort` from the C library), no recursion. The network's work arrays are static: the filter
 is **not reentrant** (one call at a time; guard it in a multi-threaded host).
 
 ## Build
@@ -1327,6 +1435,22 @@ firmware and include `cis_filter.h`. Keep `-ffp-contract=off` (and no
 for a CasADi form, CasADi's version; region hash, limits, settings).
 """
 
+
+# The hook of a bisection export (``$hook`` of _SOURCE); a qp export's is export_qp.QP_SOURCE.
+_BISECTION_HOOK = r"""/* ---- the hook: BisectionProjector._project (the ray search), no fallback */
+static int cis_hook(double u0, double u1, double vd, const cis_bounds *b, const double box[4],
+                    double x[2])
+{
+    return cis_rays_one(u0, u1, vd, box, b->i_max, x) == 1;
+}
+
+static int cis_hook_fallback(double u0, double u1, double vd, const cis_bounds *b,
+                             const double box[4], double x[2])
+{
+    (void)u0, (void)u1, (void)vd, (void)b, (void)box, (void)x;
+    return 0;
+}
+"""
 
 # The network glue of cis_filter.c: the functions the filter calls, per network form.
 _GLUE_CASADI = r"""/* ---- the network: CasADi-generated (${net}.c), one call per point */
@@ -1535,6 +1659,9 @@ void cis_dnn2_at_many(int k, const double c[CIS_DNN2_N0], const double *x0, cons
                       double *out);
 /* cis_dnn2_at(a), and the gradient of the logit w.r.t. (id, iq) into g. */
 double cis_dnn2_grad(const double a[CIS_DNN2_N0], double g[2]);
+/* cis_dnn2_at(a), its gradient w.r.t. (id, iq) into g and its Hessian into H (h00, h01,
+ * h11), as LeanDNN2.margin_grad_hess (qp.py). */
+double cis_dnn2_hess(const double a[CIS_DNN2_N0], double g[2], double H[3]);
 
 /* The network's tanh, in place on x[0 .. n-1] (max error $tanh_ulp ulp; see $net.c). */
 void cis_dnn2_tanh(double *x, int n);
@@ -1867,6 +1994,62 @@ double cis_dnn2_grad(const double a[CIS_DNN2_N0], double g[2])
     }
     g[0] = cis_dot(CIS_DNN2_N0, gb, cis_w_id);
     g[1] = cis_dot(CIS_DNN2_N0, gb, cis_w_iq);
+    return val;
+}
+
+/* LeanDNN2.margin_grad_hess: forward with the Jacobians J_l = dz_l / d(id, iq) (the first
+ * layer's: (w_id, w_iq)), the adjoints backward, and the Hessian of the tanh network
+ * sum_l J_l^T diag(adj_l tanh''(z_l)) J_l, tanh'' = -2 tanh (1 - tanh^2). */
+double cis_dnn2_hess(const double a[CIS_DNN2_N0], double g[2], double H[3])
+{
+    double hs[CIS_NL + 1][CIS_NMAX], ds[CIS_NL + 1][CIS_NMAX];
+    double jx[CIS_NL + 1][CIS_NMAX], jy[CIS_NL + 1][CIS_NMAX];
+    double vx[CIS_NMAX], vy[CIS_NMAX], az[CIS_NMAX], adj[CIS_NMAX], val, k;
+    double h00 = 0.0, h01 = 0.0, h11 = 0.0;
+    int l, c, n;
+    memcpy(hs[0], a, sizeof(double) * CIS_DNN2_N0);
+    cis_dnn2_tanh(hs[0], CIS_DNN2_N0);
+    for (c = 0; c < CIS_DNN2_N0; ++c) {
+        ds[0][c] = 1.0 - hs[0][c] * hs[0][c];
+        jx[0][c] = cis_w_id[c];
+        jy[0][c] = cis_w_iq[c];
+    }
+    for (l = 0; l < CIS_NL; ++l) {
+        const int ni = cis_nin[l], no = cis_nout[l];
+        for (c = 0; c < ni; ++c) {
+            vx[c] = ds[l][c] * jx[l][c];
+            vy[c] = ds[l][c] * jy[l][c];
+        }
+        cis_vecmat(ni, no, vx, cis_wt[l], cis_zeros, jx[l + 1]);
+        cis_vecmat(ni, no, vy, cis_wt[l], cis_zeros, jy[l + 1]);
+        cis_vecmat(ni, no, hs[l], cis_wt[l], cis_bl[l], hs[l + 1]);
+        cis_dnn2_tanh(hs[l + 1], no);
+        for (c = 0; c < no; ++c) ds[l + 1][c] = 1.0 - hs[l + 1][c] * hs[l + 1][c];
+    }
+    val = cis_dot(CIS_NLAST, hs[CIS_NL], cis_w_out);
+    for (c = 0; c < CIS_NLAST; ++c) {
+        az[c] = cis_w_out[c] * ds[CIS_NL][c];
+        k = (-2.0 * cis_w_out[c]) * hs[CIS_NL][c] * ds[CIS_NL][c];
+        h00 += k * jx[CIS_NL][c] * jx[CIS_NL][c];
+        h01 += k * jx[CIS_NL][c] * jy[CIS_NL][c];
+        h11 += k * jy[CIS_NL][c] * jy[CIS_NL][c];
+    }
+    for (l = CIS_NL - 1; l >= 0; --l) {
+        n = cis_nin[l];
+        cis_vecmat(cis_nout[l], n, az, cis_wg[l], cis_zeros, adj);
+        for (c = 0; c < n; ++c) {
+            k = -2.0 * adj[c] * hs[l][c] * ds[l][c];
+            h00 += k * jx[l][c] * jx[l][c];
+            h01 += k * jx[l][c] * jy[l][c];
+            h11 += k * jy[l][c] * jy[l][c];
+            az[c] = adj[c] * ds[l][c];
+        }
+    }
+    g[0] = cis_dot(CIS_DNN2_N0, az, cis_w_id);
+    g[1] = cis_dot(CIS_DNN2_N0, az, cis_w_iq);
+    H[0] = h00;
+    H[1] = h01;
+    H[2] = h11;
     return val;
 }
 """

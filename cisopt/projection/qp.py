@@ -80,6 +80,7 @@ import scipy.sparse as sp
 
 from cisopt.errors import InvalidParameterError
 from cisopt.projection.base import Bounds, HookResult, PointSolution, PointwiseProjector
+from cisopt.projection.cbackend import CBackend
 from cisopt.projection.rays import FEAS_TOL, nearest_in_bounds
 from cisopt.region import StabilityRegion
 
@@ -484,7 +485,7 @@ class NearestSearch(PointwiseProjector):
         return x0, best, d_best, sel.shape[0]
 
 
-class QPProjector(NearestSearch):
+class QPProjector(CBackend, NearestSearch):
     """Sequential QP projection (exact Hessian, trust region) with OSQP.
 
     Args:
@@ -502,6 +503,14 @@ class QPProjector(NearestSearch):
         global_step: The batched global first step (module docstring); False
             starts at the segment point only.
         n_rays, n_radii, n_segment: Size of the global step's batches.
+        backend: Who answers the search: ``"numpy"`` (default: OSQP), ``"c"``
+            (the C export of this projector, :mod:`cisopt.projection.export_qp`:
+            the same search with each QP in closed form, compiled once into a
+            cache and loaded with ctypes, :mod:`cisopt.projection.cbackend`;
+            ``global_step=True``, ``n_verify=0`` and no multi-start, and a C
+            compiler is needed) or ``"auto"`` (``"c"`` where available, else
+            ``"numpy"``; :attr:`backend_reason` says why). Validation, the final
+            check and the fallback chain stay the base class's.
 
     Example:
         >>> r = QPProjector().project_currents([(171.5, 18.0, -8.7)])
@@ -516,7 +525,8 @@ class QPProjector(NearestSearch):
                  multistart: bool = False, global_step: bool = True,
                  n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
                  n_segment: int = NearestSearch.n_segment,
-                 n_verify: int = NearestSearch.n_verify, **kwargs) -> None:
+                 n_verify: int = NearestSearch.n_verify, backend: str = "numpy",
+                 **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._set_multistart(multistart)
         self._set_search(global_step, n_rays, n_radii, n_segment, n_verify)
@@ -551,6 +561,45 @@ class QPProjector(NearestSearch):
         #: Multipliers (DNN2 row, disc) at the end of the last local solve.
         self.last_multipliers = (0.0, 0.0)
         self._setup()
+        self._set_backend(backend)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(backend={self.backend!r}, "
+                f"backend_used={self.backend_used!r})")
+
+    def _project(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        if self._clib is None or self.multistart:
+            return super()._project(i_u, b)
+        return self._project_c(i_u, b)
+
+    def _project_c(self, i_u: np.ndarray, b: Bounds) -> HookResult:
+        """The search by the compiled library (``backend="c"``): :meth:`_nearest` in C.
+
+        A point where the numpy search raises (C code 2) is searched by numpy, so
+        that it fails the same way.
+        """
+        from cisopt.projection.export_qp import QP_FAILURES, QP_RAISES
+
+        lib, n = self._clib, i_u.shape[0]
+        if n == 1:
+            code, x0, x1, ev, it = lib.qp_search_one(
+                float(i_u[0, 0]), float(i_u[0, 1]), float(b.vd[0]), float(b.id_lo[0]),
+                float(b.id_hi[0]), float(b.iq_max[0]), float(b.i_max))
+            if code == QP_RAISES:
+                return super()._project(i_u, b)
+            why = "" if code == 1 else QP_FAILURES[code].format(vd=float(b.vd[0]))
+            return HookResult(np.array([[x0, x1]]), np.array([code == 1]), np.array([ev]),
+                              np.array([it]), [why])
+        out, code, evals, iters = lib.qp_search_many(i_u, b.vd, b.id_lo, b.id_hi, b.iq_max,
+                                                     b.i_max)
+        ok = code == 1
+        reason = ["" if c == 1 or c == QP_RAISES else QP_FAILURES[int(c)].format(vd=float(v))
+                  for c, v in zip(code.tolist(), b.vd.tolist(), strict=True)]
+        for k in np.flatnonzero(code == QP_RAISES):
+            h = super()._project(i_u[k:k + 1], b[np.array([k])])
+            out[k], ok[k], evals[k], iters[k] = h.i[0], h.ok[0], h.evals[0], h.iterations[0]
+            reason[k] = h.reason[0]
+        return HookResult(out, ok, evals, iters, reason)
 
     def _setup(self) -> None:
         """The OSQP workspace: set up once, then updated and warm-started per SQP step.
