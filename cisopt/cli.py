@@ -813,13 +813,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                             progress=_Progress("methods"), multistart=args.multistart,
                             batch=args.batch)
     print(format_table(rows))
-    c_row = None
-    if "bisection" in args.methods and not args.no_c:
+    c_rows = {}
+    for m in ("bisection", "qp"):
+        if m not in args.methods or args.no_c:
+            continue
         from cisopt.projection import bench_c_filter, format_c_row, make_projector
 
-        c_row = bench_c_filter(make_projector("bisection", region=region), n=args.n,
-                               seed=args.seed)
-        print("\n" + format_c_row(c_row))
+        # the qp's C is the dense network's only (its SQP needs the Hessian)
+        c_rows[m] = bench_c_filter(make_projector(m, region=region), n=args.n, seed=args.seed,
+                                   **({"networks": ("dense",)} if m == "qp" else {}))
+        print("\n" + format_c_row(c_rows[m], m))
     lim = OperatingLimits()
     print(f"\n{args.n} tentative actions over the action box, vd in [{lim.v_min:g}, "
           f"{lim.v_max:g}] V, seed "
@@ -827,10 +830,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
           f"{time.perf_counter() - t0:.1f} s")
     if out is not None:
         doc = rows_to_dicts(rows)
-        if c_row is not None:
-            from dataclasses import asdict
+        from dataclasses import asdict
 
-            doc.append({"method": "bisection (C filter)", **asdict(c_row)})
+        doc += [{"method": f"{m} (C filter)", **asdict(row)} for m, row in c_rows.items()
+                if row is not None]
         out.write_text(json.dumps(doc, indent=2) + "\n")
         write_sidecar(out, build_manifest(kind="bench-projection", seed=args.seed, config={
             "n": args.n, "methods": list(args.methods), "oracle_n": args.oracle_n,
@@ -1556,15 +1559,17 @@ def _parser_export_c(sub) -> None:
 
     p = sub.add_parser(
         "export-c",
-        help="write the bisection safety filter as self-contained C (and build its harness)",
-        description="Write the bisection projector (DNN2 by CasADi code generation, the ray "
-        "searches, the final checks and the lattice fallback) as C99 with no dynamic "
-        "allocation: cis_filter.h/.c, cis_dnn2.c/.h, harness.c, Makefile, README.md and "
-        "manifest.json; then build the harness with the system C compiler where one is "
-        "found. Only bisection is exported (the qp's OSQP code generation is not done).",
+        help="write the bisection or qp safety filter as self-contained C (and build its "
+        "harness)",
+        description="Write the projector as C99 with no dynamic allocation - DNN2, the "
+        "search (bisection: the ray searches; qp: the global step and the SQP, each QP in "
+        "closed form, with the bisection as its first fallback stage), the exact and final "
+        "checks and the lattice fallback: cis_filter.h/.c, cis_dnn2.c/.h, harness.c, "
+        "Makefile, README.md and manifest.json; then build the harness with the system C "
+        "compiler where one is found.",
     )
-    p.add_argument("--method", choices=["bisection"], default="bisection",
-                   help="projector to export (default and only choice: bisection)")
+    p.add_argument("--method", choices=["bisection", "qp"], default="bisection",
+                   help="projector to export (default bisection; qp needs --network dense)")
     p.add_argument("--output", required=True, help="output directory (created if missing)")
     p.add_argument("--tau", type=_TAU, help="threshold of S_tau, in (0, 1) (default: the "
                    "model's)")

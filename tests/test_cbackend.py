@@ -45,6 +45,7 @@ def pair(cache):
     """``(numpy projector, c projector)``, the c one built into the module's cache."""
     mp = pytest.MonkeyPatch()
     mp.setenv("CISOPT_CACHE", str(cache))
+    cb._LOADED.clear()  # a library another test loaded from another cache is not this one's
     try:
         return make_projector("bisection"), make_projector("bisection", backend="c")
     finally:

@@ -261,7 +261,15 @@ def test_export_c_writes_and_builds(tmp_path, capsys):
 
     py = make_projector("bisection").project([[3087.0, -1492.05]], 171.5)
     assert np.allclose([float(line[0]), float(line[1])], py.action[0], rtol=0, atol=1e-7)
-    assert main(["export-c", "--output", str(out), "--method", "qp"]) == 2
+    # the qp: its SQP in C, the same action to round-off of the Python qp projector
+    assert main(["export-c", "--output", str(tmp_path / "qp"), "--method", "qp"]) == 0
+    line = subprocess.run([str(tmp_path / "qp" / "cis_harness")], input="3087 -1492.05 171.5\n",
+                          capture_output=True, text=True, check=True).stdout.split()
+    py = make_projector("qp").project([[3087.0, -1492.05]], 171.5)
+    assert line[2] == "1"
+    assert np.allclose([float(line[0]), float(line[1])], py.action[0], rtol=0, atol=1e-7)
+    capsys.readouterr()
+    assert main(["export-c", "--output", str(out), "--method", "nlp"]) == 2
     assert "invalid choice" in capsys.readouterr().err
 
 

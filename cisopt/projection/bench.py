@@ -30,7 +30,8 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "C_BACKEND_ROW", "CFilterRow", "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
+__all__ = ["BenchRow", "C_BACKEND_ROW", "C_BACKEND_ROWS", "QP_C_BACKEND_ROW", "CFilterRow",
+           "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
            "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
            "is_solver_failure",
            "rows_to_dicts", "slice_projections", "SLICE_CANDIDATES", "SLICE_METHODS"]
@@ -133,6 +134,10 @@ PAPER_ROW = "bisection (paper search)"
 #: Row label of ``bisection`` with the compiled search (``backend="c"``,
 #: :mod:`cisopt.projection.cbackend`), added beside ``bisection`` where a C compiler is found.
 C_BACKEND_ROW = "bisection (C backend)"
+#: Row label of ``qp`` with the compiled search (``backend="c"``), added beside ``qp``.
+QP_C_BACKEND_ROW = "qp (C backend)"
+#: The methods with a compiled backend, and the label of its row.
+C_BACKEND_ROWS = {"bisection": C_BACKEND_ROW, "qp": QP_C_BACKEND_ROW}
 
 
 def bench_projection(
@@ -153,8 +158,9 @@ def bench_projection(
 
     ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the bisection answer
     (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`). ``paper`` adds the
-    row :data:`PAPER_ROW` beside ``bisection``, ``c_backend`` the row :data:`C_BACKEND_ROW`
-    (where a C compiler is found; its library is built into the cache on first use).
+    row :data:`PAPER_ROW` beside ``bisection``, ``c_backend`` the rows of
+    :data:`C_BACKEND_ROWS` beside ``bisection`` and ``qp`` (where a C compiler is found;
+    each library is built into the cache on first use).
     ``batch`` is the size of the batched calls (throughput, and equality with the
     one-at-a-time answers). ``extra`` maps row
     labels to further projectors (objects with ``project``, ``bounds``, ``margin``,
@@ -165,18 +171,20 @@ def bench_projection(
     projs = {m: make_projector(m, **kw) for m in methods}
     if paper and "bisection" in methods:
         projs[PAPER_ROW] = make_projector("bisection", search="paper", **kw)
-    if c_backend and "bisection" in methods:
+    for m, label in C_BACKEND_ROWS.items():
+        if not (c_backend and m in methods):
+            continue
         import warnings
 
         from cisopt.errors import CisoptError
 
         try:  # "auto": no row where no compiler is found or the region is not exportable
-            pc = make_projector("bisection", backend="auto", **kw)
+            pc = make_projector(m, backend="auto", **kw)
         except (CisoptError, OSError) as exc:  # the build or the cache folder failed
-            warnings.warn(f"no {C_BACKEND_ROW!r} row: {exc}", stacklevel=2)
+            warnings.warn(f"no {label!r} row: {exc}", stacklevel=2)
         else:
             if pc.backend_used == "c":
-                projs[C_BACKEND_ROW] = pc
+                projs[label] = pc
     projs.update(extra or {})
     if multistart:
         for m in ("nlp", "qp"):
