@@ -1,4 +1,8 @@
-r"""A deployable C safety filter: the ``bisection`` projector exported to C99.
+r"""A deployable C safety filter: the ``bisection`` (and the ``qp``) projector exported to C99.
+
+(A ``qp`` projector exports the same filter around another hook: its global
+step and SQP, :mod:`cisopt.projection.export_qp`, with the composed bisection
+as the first fallback stage. What follows describes the bisection's.)
 
 :func:`export_c` writes a self-contained C99 program (libm and ``qsort`` from
 the C library; no dynamic allocation, no Python) whose
@@ -323,9 +327,11 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
     """Write the C safety filter of ``projector`` into ``out_dir`` (created if missing).
 
     ``projector`` must be the ``bisection`` projector in its default mode
-    (``make_projector("bisection")``, any region, limits, tau and seed):
-    other settings raise :class:`~cisopt.errors.InvalidParameterError` naming
-    the setting. Writes ``cis_filter.h``, ``cis_filter.c``, the network
+    (``make_projector("bisection")``, any region, limits, tau and seed) or the
+    ``qp`` projector with the global step, no verification ring and no
+    multi-start (``make_projector("qp")``, any sizes and tolerances; the
+    dense network only): other settings raise
+    :class:`~cisopt.errors.InvalidParameterError` naming the setting. Writes ``cis_filter.h``, ``cis_filter.c``, the network
     ``cis_dnn2.c``/``cis_dnn2.h`` (dense C loops, or CasADi-generated),
     ``harness.c``, ``Makefile``, ``README.md`` and ``manifest.json``.
 
