@@ -6,7 +6,8 @@ The smallest problem of the `nlp` projector's shape - two variables, a
 quadratic objective ``|x - p|^2`` and one nonlinear constraint ``|x|^2 <= 1``
 (no network) - solved repeatedly through CasADi, side by side in one run:
 
-* IPOPT (the `nlp` projector's solver, with its print options);
+* IPOPT (the `nlp` projector's solver, with its print options), also cut off
+  after 0 and 3 iterations: its fixed cost per call, and per iteration;
 * CasADi's own ``sqpmethod`` with its ``qrqp`` QP solver (for comparison).
 
 It prints the median wall time per call, IPOPT's iterations, and the
@@ -49,9 +50,15 @@ def main() -> None:
     args = ap.parse_args()
     x, p = ca.MX.sym("x", 2), ca.MX.sym("p", 2)
     prob = {"x": x, "p": p, "f": ca.sumsqr(x - p), "g": ca.sumsqr(x)}
+    quiet = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
     solvers = {
-        "IPOPT": ca.nlpsol("floor_ipopt", "ipopt", prob, {
-            "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}),
+        "IPOPT": ca.nlpsol("floor_ipopt", "ipopt", prob, quiet),
+        # what one call costs before its first iteration, and with the 3 iterations the
+        # nlp projector's warm-started call typically takes
+        "IPOPT, max_iter 0 (set-up and return)": ca.nlpsol(
+            "floor_ipopt0", "ipopt", prob, {**quiet, "ipopt.max_iter": 0}),
+        "IPOPT, max_iter 3": ca.nlpsol("floor_ipopt3", "ipopt", prob,
+                                       {**quiet, "ipopt.max_iter": 3}),
         "sqpmethod + qrqp": ca.nlpsol("floor_sqp", "sqpmethod", prob, {
             "qpsol": "qrqp", "print_time": False, "print_header": False,
             "print_iteration": False, "print_status": False,
@@ -66,7 +73,8 @@ def main() -> None:
     for name, solver in solvers.items():
         us, iters, right = _per_call(solver, args.calls)
         print(f"| {name} | {us:.0f} | {iters} | {us / cost.single_us:.0f} | "
-              f"{us / TARGET_US:.2f} | {'yes' if right else 'NO'} |")
+              f"{us / TARGET_US:.2f} | "
+              f"{'cut off' if 'max_iter' in name else ('yes' if right else 'NO')} |")
 
 
 if __name__ == "__main__":
