@@ -241,3 +241,21 @@ def test_search_failures_give_the_python_reasons(qp_pair):
         assert hc.reason == hn.reason
         seen.add(hn.reason[0].split(":")[1].strip()[:8])
     assert len(seen) == 2, seen
+
+
+@needs_cc
+def test_backend_follows_use_region(cache, monkeypatch):
+    """use_region with another region object of the same content: the same library, no
+    build; the answers stay equal to numpy's."""
+    import copy
+
+    from cisopt.projection import cbackend as cb
+
+    monkeypatch.setenv("CISOPT_CACHE", str(cache))
+    pn, pc = make_projector("qp"), make_projector("qp", backend="c")
+    builds, lib = cb.build_count(), pc._clib
+    pc.use_region(copy.deepcopy(pc.region))
+    pn.use_region(copy.deepcopy(pn.region))
+    assert pc._clib is lib and cb.build_count() == builds
+    a, vd = _actions(pn.limits, 200, seed=6)
+    _assert_equal(_one_by_one(pc, a, vd), _one_by_one(pn, a, vd), vd)

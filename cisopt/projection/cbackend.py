@@ -262,6 +262,7 @@ class CBackend:
 
     def _region_changed(self) -> None:
         """A new region: the compiled backend loads (or builds) that region's library."""
+        super()._region_changed()  # type: ignore[misc] - the projector's own hook
         if self._clib is not None:
             memo = self.__dict__.setdefault("_clib_memo", {})  # per region object
             hit = memo.get(id(self.region))

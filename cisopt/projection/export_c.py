@@ -331,7 +331,8 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
     ``qp`` projector with the global step, no verification ring and no
     multi-start (``make_projector("qp")``, any sizes and tolerances; the
     dense network only): other settings raise
-    :class:`~cisopt.errors.InvalidParameterError` naming the setting. Writes ``cis_filter.h``, ``cis_filter.c``, the network
+    :class:`~cisopt.errors.InvalidParameterError` naming the setting. Writes
+    ``cis_filter.h``, ``cis_filter.c``, the network
     ``cis_dnn2.c``/``cis_dnn2.h`` (dense C loops, or CasADi-generated),
     ``harness.c``, ``Makefile``, ``README.md`` and ``manifest.json``.
 

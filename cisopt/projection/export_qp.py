@@ -60,8 +60,6 @@ def qp_substitutions(p: Any, c: Any) -> dict[str, str]:
 
     ``c`` formats a float as an exact C literal (export_c's ``_c``).
     """
-    from cisopt.projection.qp import _CURV_FLOOR, _THETA_MAX
-
     polar = np.asarray(p._polar, dtype=float)  # (K, R, 2) = radii_frac * dirs, as Python
     K, R = polar.shape[0], polar.shape[1]
 
@@ -76,7 +74,7 @@ def qp_substitutions(p: Any, c: Any) -> dict[str, str]:
         "qp_max_sqp": str(p.max_sqp), "qp_delta": c(p.delta), "qp_tol": c(p.tol),
         "qp_newton_tol": c(math.sqrt(p.tol)), "qp_trust": c(p.trust_radius),
         "qp_i_lim": c(p._i_lim), "qp_radius_max": c(4.0 * p.limits.i_max),
-        "qp_theta_max": c(_THETA_MAX), "qp_curv_floor": c(_CURV_FLOOR),
+        "qp_theta_max": c(p.theta_max), "qp_curv_floor": c(p.curv_floor),
         "qp_polar": rows, "qp_rad_frac": arr(p._radii_frac), "qp_angles": arr(p._ray_angles),
         "qp_seg_t": arr(np.asarray(p._seg_t, dtype=float)[:, 0]),
         "qp_fallback_rays": "1" if p.fallback is not None else "0",

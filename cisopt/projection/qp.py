@@ -485,6 +485,12 @@ class NearestSearch(PointwiseProjector):
         return x0, best, d_best, sel.shape[0]
 
 
+#: Violation (logit units) an accepted SQP iterate may have beyond its start's.
+_THETA_MAX = 0.5
+#: Smallest curvature (per A^2) the model keeps along the DNN2 row's tangent.
+_CURV_FLOOR = 0.1
+
+
 class QPProjector(CBackend, NearestSearch):
     """Sequential QP projection (exact Hessian, trust region) with OSQP.
 
@@ -519,6 +525,10 @@ class QPProjector(CBackend, NearestSearch):
     """
 
     name = "qp"
+    #: The SQP's violation budget and curvature floor (the module's constants; the C
+    #: export reads them here).
+    theta_max: float = _THETA_MAX
+    curv_floor: float = _CURV_FLOOR
 
     def __init__(self, *args, max_sqp: int = 30, delta: float = 1e-4,
                  tol: float = 1e-6, trust_radius: float = 2.0, seed_on_segment: bool = True,
@@ -796,10 +806,6 @@ def _sq(x: tuple, u0: float, u1: float) -> float:
     return (x[0] - u0) ** 2 + (x[1] - u1) ** 2
 
 
-#: Violation (logit units) an accepted SQP iterate may have beyond its start's.
-_THETA_MAX = 0.5
-#: Smallest curvature (per A^2) the model keeps along the DNN2 row's tangent.
-_CURV_FLOOR = 0.1
 
 
 def _model_hessian(lam: float, H: np.ndarray, mu: float, nrm: float, nx: float, ny: float,
