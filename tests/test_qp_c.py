@@ -181,7 +181,6 @@ def test_export_on_a_non_convex_preset(tmp_path):
 
 @pytest.mark.parametrize("options, setting", [
     ({"multistart": True}, "multistart"),
-    ({"n_verify": 8}, "n_verify"),
     ({"global_step": False}, "global_step"),
 ])
 def test_unsupported_settings_are_refused(tmp_path, options, setting):
@@ -259,3 +258,56 @@ def test_backend_follows_use_region(cache, monkeypatch):
     assert pc._clib is lib and cb.build_count() == builds
     a, vd = _actions(pn.limits, 200, seed=6)
     _assert_equal(_one_by_one(pc, a, vd), _one_by_one(pn, a, vd), vd)
+
+
+@needs_cc
+def test_qp_with_the_verification_ring(tmp_path):
+    """n_verify (the ring that checks for a nearer basin, nlp's default 48) in C too."""
+    region = load_default_region(system_params("pq"))
+    p = make_projector("qp", region=region, n_verify=48)
+    a, vd = _actions(p.limits, 600, seed=7)
+    want = _one_by_one(p, a, vd)
+    got = run_c(compile_c(export_c(p, tmp_path)), a, vd)
+    np.testing.assert_array_equal(got[1], want[1])
+    diff = np.abs(got[0] - want[0]).max(axis=1) / vd
+    assert np.mean(diff <= 1e-6) >= 0.99, np.sort(diff)[-8:]
+
+
+@pytest.fixture(scope="module")
+def nlp_pair(cache):
+    if find_c_compiler() is None:
+        pytest.skip("no C compiler (cc, gcc or clang) on PATH")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("CISOPT_CACHE", str(cache))
+    try:
+        return (make_projector("nlp"), make_projector("nlp", backend="c"),
+                make_projector("nlp", backend="c", jit=True))
+    finally:
+        mp.undo()
+
+
+@needs_cc
+def test_nlp_c_search_and_jit_equal_numpy(nlp_pair):
+    """The nlp's search in C (its SQP settings, the ring) and IPOPT from the same local
+    solution and multiplier, with and without JIT-compiled functions: numpy's answers."""
+    pn, pc, pj = nlp_pair
+    assert pc.backend_used == "c" and pj.jit and "jit=True" in repr(pj)
+    lim = pn.limits
+    a, vd = _actions(lim, 600)
+    want = _one_by_one(pn, a, vd)
+    assert (want[1] == Status.PROJECTED).sum() > 150
+    for p in (pc, pj):
+        _assert_equal(_one_by_one(p, a, vd), want, vd)
+    rng = np.random.default_rng(8)  # SOC near its limits, vd out of range
+    a2, _ = _actions(lim, 200, seed=8)
+    v2 = rng.uniform(lim.v_min - 15, lim.v_max + 15, 200)
+    soc = np.concatenate([lim.soc_min + rng.uniform(0, 8e-4, 100),
+                          lim.soc_max - rng.uniform(0, 8e-4, 100)])
+    _assert_equal(_one_by_one(pc, a2, v2, soc), _one_by_one(pn, a2, v2, soc), v2)
+
+
+def test_nlp_c_backend_refuses_multistart():
+    with pytest.raises(InvalidParameterError, match="multistart"):
+        make_projector("nlp", backend="c", multistart=True)
+    auto = make_projector("nlp", backend="auto", global_step=False)
+    assert auto.backend_used == "numpy" and "global_step" in auto.backend_reason

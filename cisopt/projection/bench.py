@@ -30,7 +30,8 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "C_BACKEND_ROW", "C_BACKEND_ROWS", "QP_C_BACKEND_ROW", "CFilterRow",
+__all__ = ["BenchRow", "C_BACKEND_ROW", "C_BACKEND_ROWS", "NLP_C_BACKEND_ROW", "QP_C_BACKEND_ROW",
+           "CFilterRow",
            "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
            "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
            "is_solver_failure",
@@ -136,8 +137,12 @@ PAPER_ROW = "bisection (paper search)"
 C_BACKEND_ROW = "bisection (C backend)"
 #: Row label of ``qp`` with the compiled search (``backend="c"``), added beside ``qp``.
 QP_C_BACKEND_ROW = "qp (C backend)"
-#: The methods with a compiled backend, and the label of its row.
-C_BACKEND_ROWS = {"bisection": C_BACKEND_ROW, "qp": QP_C_BACKEND_ROW}
+#: Row label of ``nlp`` with the compiled search and IPOPT's functions JIT-compiled.
+NLP_C_BACKEND_ROW = "nlp (C search, JIT IPOPT)"
+#: The methods with a compiled backend: the label of its row and the options of its projector.
+C_BACKEND_ROWS = {"bisection": (C_BACKEND_ROW, {"backend": "auto"}),
+                  "qp": (QP_C_BACKEND_ROW, {"backend": "auto"}),
+                  "nlp": (NLP_C_BACKEND_ROW, {"backend": "auto", "jit": True})}
 
 
 def bench_projection(
@@ -159,8 +164,8 @@ def bench_projection(
     ``multistart`` adds ``nlp`` and ``qp`` rows with a second start from the bisection answer
     (:attr:`~cisopt.projection.base.PointwiseProjector.multistart`). ``paper`` adds the
     row :data:`PAPER_ROW` beside ``bisection``, ``c_backend`` the rows of
-    :data:`C_BACKEND_ROWS` beside ``bisection`` and ``qp`` (where a C compiler is found;
-    each library is built into the cache on first use).
+    :data:`C_BACKEND_ROWS` beside ``bisection``, ``qp`` and ``nlp`` (where a C compiler
+    is found; each library is built into the cache on first use).
     ``batch`` is the size of the batched calls (throughput, and equality with the
     one-at-a-time answers). ``extra`` maps row
     labels to further projectors (objects with ``project``, ``bounds``, ``margin``,
@@ -171,15 +176,20 @@ def bench_projection(
     projs = {m: make_projector(m, **kw) for m in methods}
     if paper and "bisection" in methods:
         projs[PAPER_ROW] = make_projector("bisection", search="paper", **kw)
-    for m, label in C_BACKEND_ROWS.items():
+    for m, (label, options) in C_BACKEND_ROWS.items():
         if not (c_backend and m in methods):
             continue
         import warnings
 
         from cisopt.errors import CisoptError
 
+        if options.get("jit"):
+            from cisopt.projection.export_c import find_c_compiler
+
+            if find_c_compiler() is None:
+                continue
         try:  # "auto": no row where no compiler is found or the region is not exportable
-            pc = make_projector(m, backend="auto", **kw)
+            pc = make_projector(m, **options, **kw)
         except (CisoptError, OSError) as exc:  # the build or the cache folder failed
             warnings.warn(f"no {label!r} row: {exc}", stacklevel=2)
         else:

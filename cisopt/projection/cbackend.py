@@ -245,7 +245,7 @@ class CBackend:
 
         why = ""
         try:
-            check_exportable(self)
+            check_exportable(self._c_target())
         except InvalidParameterError as exc:
             why = f"the compiled backend implements what export_c does: {exc}"
         cc = find_c_compiler()
@@ -257,8 +257,16 @@ class CBackend:
             self.backend_reason = why
             return
         self._compiler = cc
-        self._clib = load_library(self, cc)
+        self._clib = load_library(self._c_target(), cc)
         self.backend_used = "c"
+
+    def _c_target(self) -> Any:
+        """The projector whose C export answers this one's search (itself by default).
+
+        Raises :class:`~cisopt.errors.InvalidParameterError`, naming the setting,
+        where this projector's settings have no C export.
+        """
+        return self
 
     def _region_changed(self) -> None:
         """A new region: the compiled backend loads (or builds) that region's library."""
@@ -267,7 +275,8 @@ class CBackend:
             memo = self.__dict__.setdefault("_clib_memo", {})  # per region object
             hit = memo.get(id(self.region))
             if hit is None or hit[0] is not self.region:
-                hit = memo[id(self.region)] = (self.region, load_library(self, self._compiler))
+                hit = memo[id(self.region)] = (self.region,
+                                               load_library(self._c_target(), self._compiler))
             self._clib = hit[1]
 
     def __getstate__(self) -> dict:
@@ -283,7 +292,7 @@ class CBackend:
         self.__dict__.setdefault("backend_used", "numpy")
         self.__dict__.setdefault("backend_reason", "")
         if self.backend_used == "c":
-            self._clib = load_library(self, self._compiler)
+            self._clib = load_library(self._c_target(), self._compiler)
 
 
 class CFilterLibrary:
@@ -317,16 +326,17 @@ class CFilterLibrary:
         self.has_qp = hasattr(lib, "cis_filter_qp_search")
         if self.has_qp:
             f = lib.cis_filter_qp_search
-            f.argtypes = [_D, _D, _D, _D, _D, _D, _D, _PD, _PL]
+            f.argtypes = [_D, _D, _D, _D, _D, _D, _D, _PD, _PD, _PL]
             f.restype = ctypes.c_int
             f = lib.cis_filter_qp_search_many
-            f.argtypes = [ctypes.c_int, _PD, _PD, _PD, _PD, _PD, _D, _PD, _PI, _PL]
+            f.argtypes = [ctypes.c_int, _PD, _PD, _PD, _PD, _PD, _D, _PD, _PD, _PI, _PL]
             f.restype = None
             self._qp_search = lib.cis_filter_qp_search
         self._lib = lib
         self._project = lib.cis_filter_project
         self._search = lib.cis_filter_search
         self._out = (ctypes.c_double * 2)()
+        self._info = (ctypes.c_double * 3)()
         self._counts = (ctypes.c_long * 2)()
 
     def project_one(self, P: float, Q: float, vd: float,
@@ -379,15 +389,18 @@ class CFilterLibrary:
         return ok, self._out[0], self._out[1], self._counts[0], self._counts[1]
 
     def qp_search_one(self, u0: float, u1: float, vd: float, id_lo: float, id_hi: float,
-                      iq_max: float, i_max: float) -> tuple[int, float, float, int, int]:
-        """``cis_filter_qp_search``: ``(code, x0, x1, evaluations, QPs)``.
+                      iq_max: float, i_max: float) -> tuple:
+        """``cis_filter_qp_search``: ``(code, x0, x1, evaluations, QPs, info)``.
 
-        Code 1: found; 2: the Python search raises here; 11-14: failed
-        (:data:`~cisopt.projection.export_qp.QP_FAILURES`).
+        Code 1: found; 3: admissible as given; 2: the Python search raises here;
+        11-14: failed (:data:`~cisopt.projection.export_qp.QP_FAILURES`; ``x`` is
+        then where the search would start again). ``info``: that start (two
+        floats) and the winning local solve's DNN2 multiplier.
         """
         code = self._qp_search(u0, u1, vd, id_lo, id_hi, iq_max, i_max, self._out,
-                               self._counts)
-        return code, self._out[0], self._out[1], self._counts[0], self._counts[1]
+                               self._info, self._counts)
+        return (code, self._out[0], self._out[1], self._counts[0], self._counts[1],
+                tuple(self._info))
 
     def qp_search_many(self, u: np.ndarray, vd: np.ndarray, id_lo: np.ndarray,
                        id_hi: np.ndarray, iq_max: np.ndarray, i_max: float):
@@ -395,10 +408,12 @@ class CFilterLibrary:
         arrs = [np.ascontiguousarray(x, dtype=float) for x in (u, vd, id_lo, id_hi, iq_max)]
         n = arrs[1].size
         x = np.empty((n, 2))
+        info = np.empty((n, 3))
         code = np.empty(n, dtype=np.intc)
         counts = np.empty((n, 2), dtype="l")  # C long
         self._lib.cis_filter_qp_search_many(n, *(a.ctypes.data_as(_PD) for a in arrs),
                                             float(i_max), x.ctypes.data_as(_PD),
+                                            info.ctypes.data_as(_PD),
                                             code.ctypes.data_as(_PI),
                                             counts.ctypes.data_as(_PL))
         return x, code, counts[:, 0].astype(int), counts[:, 1].astype(int)

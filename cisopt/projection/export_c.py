@@ -131,8 +131,7 @@ EXPORTABLE_SETTINGS: dict[str, Any] = {
     "max_iter": 30, "update_anchors": False,
 }
 #: The settings of an exportable ``qp`` projector (the others may take any value).
-QP_EXPORTABLE_SETTINGS: dict[str, Any] = {"global_step": True, "n_verify": 0,
-                                          "multistart": False}
+QP_EXPORTABLE_SETTINGS: dict[str, Any] = {"global_step": True, "multistart": False}
 #: The ``qp`` settings the exported C embeds.
 QP_SETTINGS = ("max_sqp", "delta", "tol", "trust_radius", "n_rays", "n_radii", "n_segment",
                "n_verify", "global_step", "multistart")
@@ -184,7 +183,7 @@ def check_exportable(projector: object) -> None:
 
     ``bisection``: :data:`EXPORTABLE_SETTINGS`, the origin as the only anchor,
     no fallback projector. ``qp``: :data:`QP_EXPORTABLE_SETTINGS` (the global
-    step without the verification ring or the multi-start; any sizes and
+    step without the multi-start; any sizes, verification ring and
     tolerances), and a fallback projector that is an exportable ``bisection``
     on the same region, limits and tau, or none.
     """
@@ -328,9 +327,9 @@ def export_c(projector: Projector, out_dir: str | Path, *, network: str = "dense
 
     ``projector`` must be the ``bisection`` projector in its default mode
     (``make_projector("bisection")``, any region, limits, tau and seed) or the
-    ``qp`` projector with the global step, no verification ring and no
-    multi-start (``make_projector("qp")``, any sizes and tolerances; the
-    dense network only): other settings raise
+    ``qp`` projector with the global step and no multi-start
+    (``make_projector("qp")``, any sizes and tolerances; the dense network
+    only): other settings raise
     :class:`~cisopt.errors.InvalidParameterError` naming the setting. Writes
     ``cis_filter.h``, ``cis_filter.c``, the network
     ``cis_dnn2.c``/``cis_dnn2.h`` (dense C loops, or CasADi-generated),

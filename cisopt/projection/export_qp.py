@@ -29,11 +29,14 @@ best feasible point), line by line, with three differences:
   made. (Python screens every sample in float32, one batched call.)
 * **Iterations** count QPs solved (Python counts OSQP's iterations).
 
-The settings it implements are the defaults of the global step
-(``global_step=True``, ``n_verify=0``, ``multistart=False``); any ``n_rays``,
-``n_radii``, ``n_segment``, ``max_sqp``, ``delta``, ``tol`` and
+The settings it implements are those of the global step (``global_step=True``,
+``multistart=False``); any ``n_rays``, ``n_radii``, ``n_segment``, ``n_verify``
+(the ring that checks for a nearer basin), ``max_sqp``, ``delta``, ``tol`` and
 ``trust_radius``. The network is the dense form's (``cis_dnn2.c``, with its
-value, gradient and Hessian, ``cis_dnn2_hess``).
+value, gradient and Hessian, ``cis_dnn2_hess``). ``cis_filter_qp_search`` also
+returns where the search would start again and the winning local solve's DNN2
+multiplier: what the ``nlp`` projector's IPOPT finish starts from
+(``NLPProjector(backend="c")``).
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ QP_FAILURES = {
 }
 #: Returned where the Python search raises (a division by zero in nearest_in_bounds).
 QP_RAISES = 2
+#: Returned where the tentative current is admissible as given (no local solve).
+QP_AS_GIVEN = 3
 
 
 def qp_substitutions(p: Any, c: Any) -> dict[str, str]:
@@ -78,6 +83,9 @@ def qp_substitutions(p: Any, c: Any) -> dict[str, str]:
         "qp_polar": rows, "qp_rad_frac": arr(p._radii_frac), "qp_angles": arr(p._ray_angles),
         "qp_seg_t": arr(np.asarray(p._seg_t, dtype=float)[:, 0]),
         "qp_fallback_rays": "1" if p.fallback is not None else "0",
+        "qp_n_verify": str(p.n_verify),
+        "qp_ring": ", ".join("{" + c(x) + ", " + c(y) + "}"
+                             for x, y in np.asarray(p._ring, dtype=float)[:p.n_verify].tolist()),
     }
 
 
@@ -109,6 +117,10 @@ $qp_polar
 static const double cis_qp_rad_frac[CIS_QP_N_RADII] = {$qp_rad_frac};
 static const double cis_qp_angles[CIS_QP_N_RAYS] = {$qp_angles};
 static const double cis_qp_seg_t[CIS_QP_N_SEG + 1] = {$qp_seg_t};
+#define CIS_QP_N_VERIFY $qp_n_verify /* NearestSearch.n_verify: the ring's points */
+#if CIS_QP_N_VERIFY > 0
+static const double cis_qp_ring[CIS_QP_N_VERIFY][2] = {$qp_ring};
+#endif
 
 /* LeanDNN2.box: (lo0, lo1, hi0, hi1, r). */
 typedef struct {
@@ -326,9 +338,11 @@ static double cis_qp_sq(double x0, double x1, double u0, double u1)
     return pow(x0 - u0, 2.0) + pow(x1 - u1, 2.0);
 }
 
-/* QPProjector._solve_point from the start s. Returns 1 (x) or a failure code (13, 14). */
+/* QPProjector._solve_point from the start s. Returns 1 (x) or a failure code (13, 14); the
+ * DNN2 row's multiplier at its end into *lam_out (QPProjector.last_multipliers[0]). */
 static int cis_qp_local(double u0, double u1, double vd, const cis_bounds *bd,
-                        const cis_qbox *b, double s0, double s1, double x_out[2])
+                        const cis_qbox *b, double s0, double s1, double x_out[2],
+                        double *lam_out)
 {
     const double r = b->r;
     const double qlo0 = b->lo0 > -r ? b->lo0 : -CIS_QP_INF;
@@ -339,6 +353,7 @@ static int cis_qp_local(double u0, double u1, double vd, const cis_bounds *bd,
     double radius = CIS_QP_TRUST, last_step = INFINITY, theta_max;
     double dual_g = 0.0, dual_n = 0.0;
     int has_bf, k;
+    *lam_out = 0.0;
     cis_qp_clip(s0, s1, b, x);
     ++cis_ev;
     g = cis_qp_mgh(x[0], x[1], &gx, &gy, H);
@@ -458,6 +473,7 @@ static int cis_qp_local(double u0, double u1, double vd, const cis_bounds *bd,
             if (radius < 1e-12) break;
         }
     }
+    *lam_out = lam;
     if (g >= CIS_FEAS_TOL) {
         x_out[0] = x[0];
         x_out[1] = x[1];
@@ -522,17 +538,49 @@ static int cis_qp_polar_start(double u0, double u1, const cis_qbox *b, double d_
     return 1;
 }
 
-/* NearestSearch._nearest (global_step, n_verify = 0). Returns 1 (x), a failure code
- * (11-14) or 2 (the Python search raises here). */
+/* NearestSearch._verify: the ring of CIS_QP_N_VERIFY points at 0.99 d around u; returns 1
+ * with its admissible point of largest margin in s, else 0. */
+static int cis_qp_verify(double u0, double u1, const cis_qbox *b, double d, double s[2])
+{
+#if CIS_QP_N_VERIFY > 0
+    double m_best = -INFINITY, p0, p1, m;
+    int k, any = 0;
+    for (k = 0; k < CIS_QP_N_VERIFY; ++k) {
+        p0 = u0 + (0.99 * d) * cis_qp_ring[k][0];
+        p1 = u1 + (0.99 * d) * cis_qp_ring[k][1];
+        if (!(p0 >= b->lo0 && p0 <= b->hi0 && p1 >= b->lo1 && p1 <= b->hi1
+              && p0 * p0 + p1 * p1 <= b->r * b->r))
+            continue;
+        m = cis_qp_margin(p0, p1);
+        if (!any || m > m_best) {
+            m_best = m;
+            s[0] = p0;
+            s[1] = p1;
+        }
+        any = 1;
+    }
+    return any && m_best >= CIS_FEAS_TOL;
+#else
+    (void)u0, (void)u1, (void)b, (void)d, (void)s;
+    return 0;
+#endif
+}
+
+/* NearestSearch._nearest (the global step). Returns 1 (x, the nearest local solution), 3 (u
+ * admissible as given: x = u, no local solve), a failure code (11-14) or 2 (the Python search
+ * raises here). info (may be NULL) receives where the search would start again (start0,
+ * start1: NearestSearch._finish's start) and the winning local solve's DNN2 multiplier. */
 static int cis_qp_nearest(double u0, double u1, double vd, const cis_bounds *bd,
-                          const double box[4], double x[2])
+                          const double box[4], double x[2], double *info)
 {
     cis_qbox b;
     double bx[4], c0, c1, a[2], x0[2] = {0.0, 0.0}, best[2] = {0.0, 0.0}, d_best = INFINITY;
-    double s1[2], s2[2], d1 = INFINITY, d2 = INFINITY;
-    int k, first = -1, adm0 = 0, has_best = 0, x0_is_best = 0, r1, r2 = 0;
+    double sol[3][2], dist[3] = {INFINITY, INFINITY, INFINITY}, lam[3] = {0.0, 0.0, 0.0};
+    int k, first = -1, adm0 = 0, has_best = 0, x0_is_best = 0, code[3] = {0, 0, 0}, n = 0;
+    int win = -1;
     x[0] = u0;
     x[1] = u1;
+    if (info) info[0] = u0, info[1] = u1, info[2] = 0.0;
     b.lo0 = box[0];
     b.hi0 = box[1];
     b.lo1 = box[2];
@@ -556,7 +604,7 @@ static int cis_qp_nearest(double u0, double u1, double vd, const cis_bounds *bd,
         }
     }
     adm0 = first == 0;
-    if (adm0 && c0 == u0 && c1 == u1) return 1; /* admissible as given */
+    if (adm0 && c0 == u0 && c1 == u1) return 3; /* admissible as given */
     if (adm0) {
         x0[0] = c0;
         x0[1] = c1;
@@ -582,31 +630,51 @@ static int cis_qp_nearest(double u0, double u1, double vd, const cis_bounds *bd,
         }
         if (!has_best) return 12;
     }
-    r1 = cis_qp_local(u0, u1, vd, bd, &b, x0[0], x0[1], s1);
-    if (r1 == 1) d1 = hypot(s1[0] - u0, s1[1] - u1);
-    if (has_best && !x0_is_best && d1 > d_best * (1 + 1e-9)) {
-        r2 = cis_qp_local(u0, u1, vd, bd, &b, best[0], best[1], s2);
-        if (r2 == 1) d2 = hypot(s2[0] - u0, s2[1] - u1);
+    if (info) { /* NearestSearch._finish's start: x0 if best is None else best */
+        info[0] = has_best ? best[0] : x0[0];
+        info[1] = has_best ? best[1] : x0[1];
     }
-    if (r1 == 1 && !(d2 < d1)) {
-        x[0] = s1[0];
-        x[1] = s1[1];
-        return 1;
+    /* the local solves: from x0, from the best sample where x0's ended farther, from the
+     * ring's admissible point (n_verify) */
+    code[n] = cis_qp_local(u0, u1, vd, bd, &b, x0[0], x0[1], sol[n], &lam[n]);
+    if (code[n] == 1) dist[n] = hypot(sol[n][0] - u0, sol[n][1] - u1);
+    ++n;
+    if (has_best && !x0_is_best && dist[0] > d_best * (1 + 1e-9)) {
+        code[n] = cis_qp_local(u0, u1, vd, bd, &b, best[0], best[1], sol[n], &lam[n]);
+        if (code[n] == 1) dist[n] = hypot(sol[n][0] - u0, sol[n][1] - u1);
+        ++n;
     }
-    if (r2 == 1) {
-        x[0] = s2[0];
-        x[1] = s2[1];
-        return 1;
+    for (k = 0; k < n; ++k)
+        if (code[k] == 1 && (win < 0 || dist[k] < dist[win])) win = k;
+    if (win >= 0 && CIS_QP_N_VERIFY > 0 && !adm0) {
+        double s2[2];
+        if (cis_qp_verify(u0, u1, &b, dist[win], s2)) {
+            code[n] = cis_qp_local(u0, u1, vd, bd, &b, s2[0], s2[1], sol[n], &lam[n]);
+            if (code[n] == 1) {
+                dist[n] = hypot(sol[n][0] - u0, sol[n][1] - u1);
+                if (dist[n] < dist[win]) win = n;
+            }
+            ++n;
+        }
     }
-    x[0] = x0_is_best || !has_best ? x0[0] : best[0];
-    x[1] = x0_is_best || !has_best ? x0[1] : best[1];
-    return r1;
+    if (win < 0) { /* every local solve failed: the first one's failure */
+        if (info) {
+            x[0] = info[0];
+            x[1] = info[1];
+        }
+        return code[0];
+    }
+    x[0] = sol[win][0];
+    x[1] = sol[win][1];
+    if (info) info[2] = lam[win];
+    return 1;
 }
 
 static int cis_hook(double u0, double u1, double vd, const cis_bounds *b, const double box[4],
                     double x[2])
 {
-    return cis_qp_nearest(u0, u1, vd, b, box, x) == 1;
+    const int code = cis_qp_nearest(u0, u1, vd, b, box, x, 0);
+    return code == 1 || code == 3;
 }
 
 /* Projector._fallback's first stage: the composed bisection on the same point, checked. */
@@ -625,7 +693,8 @@ static int cis_hook_fallback(double u0, double u1, double vd, const cis_bounds *
 
 /* ---- the qp search alone (cisopt's compiled backend, QPProjector(backend="c")) */
 int cis_filter_qp_search(double u0, double u1, double vd, double id_lo, double id_hi,
-                         double iq_max, double i_max, double x[2], long counts[2])
+                         double iq_max, double i_max, double x[2], double info[3],
+                         long counts[2])
 {
     cis_bounds b;
     double box[4];
@@ -641,7 +710,7 @@ int cis_filter_qp_search(double u0, double u1, double vd, double id_lo, double i
     box[3] = py_min(iq_max, CIS_DOM_IQ_HI);
     cis_ev = 0;
     cis_it = 0;
-    code = cis_qp_nearest(u0, u1, vd, &b, box, x);
+    code = cis_qp_nearest(u0, u1, vd, &b, box, x, info);
     counts[0] = cis_ev;
     counts[1] = cis_it;
     return code;
@@ -649,12 +718,13 @@ int cis_filter_qp_search(double u0, double u1, double vd, double id_lo, double i
 
 void cis_filter_qp_search_many(int n, const double *u, const double *vd, const double *id_lo,
                                const double *id_hi, const double *iq_max, double i_max,
-                               double *x, int *code, long *counts)
+                               double *x, double *info, int *code, long *counts)
 {
     int k;
     for (k = 0; k < n; ++k)
         code[k] = cis_filter_qp_search(u[2 * k], u[2 * k + 1], vd[k], id_lo[k], id_hi[k],
-                                       iq_max[k], i_max, x + 2 * k, counts + 2 * k);
+                                       iq_max[k], i_max, x + 2 * k, info + 3 * k,
+                                       counts + 2 * k);
 }
 """.replace("QP_RAISES_CODE", str(QP_RAISES))
 
@@ -662,14 +732,17 @@ void cis_filter_qp_search_many(int n, const double *u, const double *vd, const d
 QP_API = r"""
 /* The qp search alone (QPProjector's NearestSearch._nearest, the hook cisopt's compiled
  * backend calls) for the tentative current (u0, u1) at vd on the target bounds (as
- * cis_filter_search): the answer in x, network evaluations and QPs solved in counts[0],
- * counts[1]. Returns 1 (found), 11-14 (failed: no current in the bounds and the domain, no
- * admissible sample, an infeasible QP at a zero gradient, no feasible point after the SQP) or
- * 2 (cisopt's search raises here). No final check: the caller checks the answer. */
+ * cis_filter_search): the answer in x; where the search would start again (info[0],
+ * info[1]) and the winning local solve's DNN2 multiplier (info[2]); network evaluations and
+ * QPs solved in counts[0], counts[1]. Returns 1 (found), 3 (admissible as given: x = u),
+ * 11-14 (failed: no current in the bounds and the domain, no admissible sample, an
+ * infeasible QP at a zero gradient, no feasible point after the SQP; x = the start) or 2
+ * (cisopt's search raises here). No final check: the caller checks the answer. */
 int cis_filter_qp_search(double u0, double u1, double vd, double id_lo, double id_hi,
-                         double iq_max, double i_max, double x[2], long counts[2]);
-/* cis_filter_qp_search of n points into x[2k..], code[k], counts[2k..]. */
+                         double iq_max, double i_max, double x[2], double info[3],
+                         long counts[2]);
+/* cis_filter_qp_search of n points into x[2k..], info[3k..], code[k], counts[2k..]. */
 void cis_filter_qp_search_many(int n, const double *u, const double *vd, const double *id_lo,
                                const double *id_hi, const double *iq_max, double i_max,
-                               double *x, int *code, long *counts);
+                               double *x, double *info, int *code, long *counts);
 """

@@ -38,7 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from cisopt.errors import InvalidParameterError
 from cisopt.projection.base import Bounds, PointSolution
+from cisopt.projection.cbackend import CBackend
 from cisopt.projection.qp import NearestSearch, QPProjector
 
 __all__ = ["NLPProjector"]
@@ -51,7 +53,7 @@ class _LocalSolution(PointSolution):
     lam: float = 0.0
 
 
-class NLPProjector(NearestSearch):
+class NLPProjector(CBackend, NearestSearch):
     """CasADi/IPOPT projection on the differentiable DNN2.
 
     Args:
@@ -73,6 +75,16 @@ class NLPProjector(NearestSearch):
         max_sqp: SQP iterations of each local solve of the search.
         ipopt_options: Further IPOPT options (without the ``ipopt.`` prefix),
             e.g. ``{"hessian_approximation": "limited-memory"}``.
+        backend: Who answers the search before IPOPT: ``"numpy"`` (default),
+            ``"c"`` (the `qp` projector's C search with this projector's search
+            settings and SQP, :mod:`cisopt.projection.export_qp`, compiled once
+            into a cache; ``global_step=True`` and no multi-start, and a C
+            compiler is needed) or ``"auto"`` (``"c"`` where available). IPOPT
+            then finishes from the same local solution and multiplier.
+        jit: Compile IPOPT's functions (the NLP's value, gradient, Jacobian and
+            Hessian of the Lagrangian) with CasADi's JIT and the system C
+            compiler at construction (about a second) instead of evaluating
+            CasADi's MX graph; the same answers, a cheaper IPOPT iteration.
 
     A result's ``iterations`` are IPOPT's; its ``evals`` count the search's
     DNN2 evaluations (batched candidates one each) and IPOPT's.
@@ -90,7 +102,7 @@ class NLPProjector(NearestSearch):
                  n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
                  n_segment: int = NearestSearch.n_segment, n_verify: int = 48,
                  max_sqp: int = 30, ipopt_options: dict[str, Any] | None = None,
-                 **kwargs) -> None:
+                 backend: str = "numpy", jit: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self._set_multistart(multistart)
         self._set_search(global_step, n_rays, n_radii, n_segment, n_verify)
@@ -100,11 +112,64 @@ class NLPProjector(NearestSearch):
         self._sqp = QPProjector(self.region, self.limits, tau=self.tau, delta=float(delta),
                                 max_sqp=max_sqp, global_step=False)
         self._solvers: dict[int, Any] = {}
+        self.jit = bool(jit)
+        if self.jit:
+            from cisopt.projection.export_c import find_c_compiler
+
+            if find_c_compiler() is None:
+                raise InvalidParameterError("jit=True needs a C compiler (cc, gcc or clang on "
+                                            "PATH); none was found")
         self._build()
+        self._set_backend(backend)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(backend={self.backend!r}, "
+                f"backend_used={self.backend_used!r}, jit={self.jit!r})")
 
     def _region_changed(self) -> None:
         self._sqp.use_region(self.region)
         self._build()
+        super()._region_changed()  # the compiled search of the new region
+
+    def _c_target(self) -> QPProjector:
+        """The qp projector whose C search is this one's: the same search settings and SQP."""
+        for name, want in (("multistart", False), ("global_step", True)):
+            if getattr(self, name) != want:
+                raise InvalidParameterError(
+                    f"the nlp's compiled search implements {name}={want!r} only; got "
+                    f"{name}={getattr(self, name)!r}")
+        s = self._sqp
+        return QPProjector(self.region, self.limits, tau=self.tau, fallback=self.fallback,
+                           delta=s.delta, max_sqp=s.max_sqp, tol=s.tol,
+                           trust_radius=s.trust_radius, n_rays=self.n_rays,
+                           n_radii=self.n_radii, n_segment=self.n_segment,
+                           n_verify=self.n_verify)
+
+    def _nearest(self, u: np.ndarray, bk: Bounds) -> PointSolution:
+        """The search in C (``backend="c"``), then :meth:`_finish` (IPOPT) as in Python."""
+        if self._clib is None:
+            return super()._nearest(u, bk)
+        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_FAILURES, QP_RAISES
+
+        vd = float(bk.vd[0])
+        code, x0, x1, ev, _, (s0, s1, lam) = self._clib.qp_search_one(
+            float(u[0]), float(u[1]), vd, float(bk.id_lo[0]), float(bk.id_hi[0]),
+            float(bk.iq_max[0]), float(bk.i_max))
+        if code == QP_RAISES:
+            return super()._nearest(u, bk)
+        if code == QP_AS_GIVEN:
+            return PointSolution(np.array(u, dtype=float), True, ev, 0)
+        if code in (11, 12):  # no search start: the Python search returns before IPOPT
+            return PointSolution(np.array(u, dtype=float), False, ev, 0,
+                                 QP_FAILURES[code].format(vd=vd))
+        start = np.array([s0, s1])
+        if code == 1:
+            out = self._finish(u, _LocalSolution(np.array([x0, x1]), True, 0, 0, "", lam),
+                               start, bk, "")
+        else:  # every local solve failed: IPOPT from the start
+            out = self._finish(u, None, start, bk, QP_FAILURES[code].format(vd=vd))
+        out.evals += ev
+        return out
 
     def _build(self) -> None:
         """The IPOPT solver of the present region (cached per region object)."""
@@ -154,6 +219,9 @@ class NLPProjector(NearestSearch):
             "calc_lam_p": False,
         }
         opts.update({f"ipopt.{k}": v for k, v in extra.items()})
+        if self.jit:  # the NLP's functions compiled by the system C compiler
+            opts.update({"jit": True, "compiler": "shell",
+                         "jit_options": {"flags": ["-O2"], "verbose": False}})
         self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
                                  opts)
         self._solvers[id(self.region)] = (self.region, self._solver)

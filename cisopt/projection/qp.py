@@ -513,7 +513,7 @@ class QPProjector(CBackend, NearestSearch):
             (the C export of this projector, :mod:`cisopt.projection.export_qp`:
             the same search with each QP in closed form, compiled once into a
             cache and loaded with ctypes, :mod:`cisopt.projection.cbackend`;
-            ``global_step=True``, ``n_verify=0`` and no multi-start, and a C
+            ``global_step=True`` and no multi-start, and a C
             compiler is needed) or ``"auto"`` (``"c"`` where available, else
             ``"numpy"``; :attr:`backend_reason` says why). Validation, the final
             check and the fallback chain stay the base class's.
@@ -588,22 +588,24 @@ class QPProjector(CBackend, NearestSearch):
         A point where the numpy search raises (C code 2) is searched by numpy, so
         that it fails the same way.
         """
-        from cisopt.projection.export_qp import QP_FAILURES, QP_RAISES
+        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_FAILURES, QP_RAISES
 
         lib, n = self._clib, i_u.shape[0]
         if n == 1:
-            code, x0, x1, ev, it = lib.qp_search_one(
+            code, x0, x1, ev, it, _ = lib.qp_search_one(
                 float(i_u[0, 0]), float(i_u[0, 1]), float(b.vd[0]), float(b.id_lo[0]),
                 float(b.id_hi[0]), float(b.iq_max[0]), float(b.i_max))
             if code == QP_RAISES:
                 return super()._project(i_u, b)
-            why = "" if code == 1 else QP_FAILURES[code].format(vd=float(b.vd[0]))
-            return HookResult(np.array([[x0, x1]]), np.array([code == 1]), np.array([ev]),
+            good = code in (1, QP_AS_GIVEN)
+            why = "" if good else QP_FAILURES[code].format(vd=float(b.vd[0]))
+            return HookResult(np.array([[x0, x1]]), np.array([good]), np.array([ev]),
                               np.array([it]), [why])
         out, code, evals, iters = lib.qp_search_many(i_u, b.vd, b.id_lo, b.id_hi, b.iq_max,
                                                      b.i_max)
-        ok = code == 1
-        reason = ["" if c == 1 or c == QP_RAISES else QP_FAILURES[int(c)].format(vd=float(v))
+        ok = (code == 1) | (code == QP_AS_GIVEN)
+        reason = ["" if c in (1, QP_AS_GIVEN, QP_RAISES) else
+                  QP_FAILURES[int(c)].format(vd=float(v))
                   for c, v in zip(code.tolist(), b.vd.tolist(), strict=True)]
         for k in np.flatnonzero(code == QP_RAISES):
             h = super()._project(i_u[k:k + 1], b[np.array([k])])
