@@ -105,6 +105,7 @@ def test_shipped_seed_folders_are_what_they_say():
 
     for name, projector, algorithm, least in (
             ("td3-limits", "limits", "td3", 5), ("safe-td3-bisection", "bisection", "td3", 5),
+            ("safe-td3-nlp", "nlp", "td3", 5), ("safe-td3-qp", "qp", "td3", 5),
             ("td3-lagrangian", "limits", "td3-lagrangian", 2)):
         seeds = shipped_seeds(name)
         assert len(seeds) >= least and seeds == list(range(len(seeds))), name
@@ -118,7 +119,8 @@ def test_shipped_seed_folders_are_what_they_say():
             with (path.parent / "training_log.csv").open() as fh:
                 rows = list(csv.DictReader(fh))
             assert sum(int(r["length"]) for r in rows) == 40_000
-            if projector == "bisection":  # safe exploration: nothing truly unstable executed
+            if projector in ("bisection", "nlp", "qp"):  # safe exploration: nothing truly
+                # unstable executed while it learned
                 assert all(int(r["truly_unstable_steps"]) == 0 for r in rows)
     with pytest.raises(InvalidParameterError, match="seed must be a shipped training seed"):
         load_shipped_policy("td3-limits", seed=99)
