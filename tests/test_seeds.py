@@ -106,6 +106,7 @@ def test_shipped_seed_folders_are_what_they_say():
     for name, projector, algorithm, least in (
             ("td3-limits", "limits", "td3", 5), ("safe-td3-bisection", "bisection", "td3", 5),
             ("safe-td3-nlp", "nlp", "td3", 5), ("safe-td3-qp", "qp", "td3", 5),
+            ("safe-td3-robust", "bisection", "td3", 5),
             ("td3-lagrangian", "limits", "td3-lagrangian", 2)):
         seeds = shipped_seeds(name)
         assert len(seeds) >= least and seeds == list(range(len(seeds))), name
