@@ -388,6 +388,9 @@ def test_agents_shipped_per_system():
     assert pol.meta["config"]["system"] == "pq-lcl" and pol.projector == "bisection"
     assert policy_path("safe-td3-bisection", {}, "pq-lcl") == (
         agents_dir("pq-lcl") / "safe-td3-bisection" / "policy.npz")
-    assert policy_path("safe-td3-qp", {}, "pq-lcl") == agents_dir() / "safe-td3-qp" / "policy.npz"
+    # the paper-trained qp agent (five seeds: its first seed's file) where none is shipped for
+    # the system
+    assert policy_path("safe-td3-qp", {}, "pq-lcl") == (
+        agents_dir() / "safe-td3-qp" / "seed-0" / "policy.npz")
     with pytest.raises(InvalidParameterError, match="for system 'pq-lcl'"):
         load_shipped_policy("safe-td3-qp", "pq-lcl")
