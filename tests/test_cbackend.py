@@ -18,6 +18,7 @@ import pytest
 from cisopt.errors import InvalidOperatingPointError, InvalidParameterError
 from cisopt.projection import Status, make_projector
 from cisopt.projection import cbackend as cb
+from cisopt.projection.bench import bench_actions
 from cisopt.projection.bisection import BisectionProjector
 from cisopt.projection.export_c import find_c_compiler
 
@@ -54,10 +55,7 @@ def pair(cache):
 
 @pytest.fixture(scope="module")
 def actions(pair):
-    lim = pair[0].limits
-    rng = np.random.default_rng(0)  # as cisopt bench projection draws them
-    vd = rng.uniform(lim.v_min, lim.v_max, N)
-    return rng.uniform(-1.0, 1.0, (N, 2)) * [lim.p_max, lim.q_max], vd
+    return bench_actions(pair[0].limits, N, 0)  # as cisopt bench projection draws them
 
 
 def _same(rn, rc, vd):

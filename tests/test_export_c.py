@@ -25,6 +25,7 @@ import pytest
 from cisopt.errors import CisoptError, InvalidOperatingPointError, InvalidParameterError
 from cisopt.model import system_params
 from cisopt.projection import Status, make_projector
+from cisopt.projection.bench import bench_actions
 from cisopt.projection.export_c import (
     CFLAGS,
     NATIVE_FLAGS,
@@ -43,10 +44,7 @@ needs_cc = pytest.mark.skipif(find_c_compiler() is None,
 
 def _bench_actions(lim, n: int, seed: int = 0):
     """Actions drawn like ``cisopt bench projection``."""
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    actions = rng.uniform(-1, 1, (n, 2)) * [lim.p_max, lim.q_max]
-    return actions, vd
+    return bench_actions(lim, n, seed)
 
 
 def _python(p, actions, vd, soc=None):

@@ -14,6 +14,7 @@ import pytest
 
 from cisopt.model import system_params
 from cisopt.projection import Status, dense_polar_projection, make_projector
+from cisopt.projection.bench import bench_actions
 from cisopt.projection.qp import LeanDNN2
 from cisopt.region import load_default_region
 
@@ -25,10 +26,7 @@ MAX_NOT_NEAREST = {"nlp": 1, "qp": 2}
 
 
 def _actions(p, n, seed):
-    lim = p.limits
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    return rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max], vd
+    return bench_actions(p.limits, n, seed)
 
 
 def _exact_distance(p, action, vd):

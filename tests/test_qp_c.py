@@ -21,6 +21,7 @@ import pytest
 from cisopt.errors import InvalidParameterError
 from cisopt.model import system_params
 from cisopt.projection import Status, make_projector
+from cisopt.projection.bench import bench_actions
 from cisopt.projection.export_c import compile_c, export_c, find_c_compiler, run_c
 from cisopt.region import load_default_region
 
@@ -30,9 +31,7 @@ needs_cc = pytest.mark.skipif(find_c_compiler() is None,
 
 def _actions(lim, n: int, seed: int = 0):
     """Actions drawn like ``cisopt bench projection``."""
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    return rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max], vd
+    return bench_actions(lim, n, seed)
 
 
 def _one_by_one(p, a, vd, soc=None):
@@ -47,17 +46,23 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("cisopt_cache")
 
 
-@pytest.fixture(scope="module")
-def qp_pair(cache):
-    """``(numpy qp, c qp)``, the c one built into the module's cache."""
+def _built_in(cache, *specs):
+    """The projectors ``make_projector(name, **options)`` of ``specs``, built with ``cache``
+    as ``CISOPT_CACHE`` (skipped where no C compiler exists)."""
     if find_c_compiler() is None:
         pytest.skip("no C compiler (cc, gcc or clang) on PATH")
     mp = pytest.MonkeyPatch()
     mp.setenv("CISOPT_CACHE", str(cache))
     try:
-        return make_projector("qp"), make_projector("qp", backend="c")
+        return tuple(make_projector(name, **options) for name, options in specs)
     finally:
         mp.undo()
+
+
+@pytest.fixture(scope="module")
+def qp_pair(cache):
+    """``(numpy qp, c qp)``, the c one built into the module's cache."""
+    return _built_in(cache, ("qp", {}), ("qp", {"backend": "c"}))
 
 
 @pytest.fixture(scope="module")
@@ -275,15 +280,8 @@ def test_qp_with_the_verification_ring(tmp_path):
 
 @pytest.fixture(scope="module")
 def nlp_pair(cache):
-    if find_c_compiler() is None:
-        pytest.skip("no C compiler (cc, gcc or clang) on PATH")
-    mp = pytest.MonkeyPatch()
-    mp.setenv("CISOPT_CACHE", str(cache))
-    try:
-        return (make_projector("nlp"), make_projector("nlp", backend="c"),
-                make_projector("nlp", backend="c", jit=True))
-    finally:
-        mp.undo()
+    return _built_in(cache, ("nlp", {}), ("nlp", {"backend": "c"}),
+                     ("nlp", {"backend": "c", "jit": True}))
 
 
 @needs_cc

@@ -9,7 +9,7 @@ import pytest
 
 from cisopt.errors import InvalidParameterError
 from cisopt.projection import Status, make_projector
-from cisopt.projection.bench import exact_distances
+from cisopt.projection.bench import bench_actions, exact_distances
 from cisopt.projection.bisection import VECTOR_MIN
 from cisopt.projection.rays import FEAS_TOL, RayNet, interval, intervals, root, roots
 from cisopt.region import load_default_region
@@ -124,10 +124,7 @@ def test_ray_net_agrees_with_the_region():
 
 # ------------------------------------------------------------------ projector
 def _inputs(p, n, seed):
-    lim = p.limits
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    return rng.uniform(-1, 1, (n, 2)) * [lim.p_max, lim.q_max], vd
+    return bench_actions(p.limits, n, seed)
 
 
 def test_illinois_halving_and_batch_agree():

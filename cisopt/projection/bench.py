@@ -30,7 +30,8 @@ from cisopt.projection.reference import dense_polar_projection
 from cisopt.projection.registry import PROJECTORS, make_projector
 from cisopt.region import StabilityRegion
 
-__all__ = ["BenchRow", "C_BACKEND_ROW", "C_BACKEND_ROWS", "NLP_C_BACKEND_ROW", "QP_C_BACKEND_ROW",
+__all__ = ["BenchRow", "C_BACKEND_ROW", "C_BACKEND_ROWS", "bench_actions", "NLP_C_BACKEND_ROW",
+           "QP_C_BACKEND_ROW",
            "CFilterRow",
            "Dnn2Cost", "PAPER_ROW", "bench_c_filter",
            "bench_projection", "dnn2_cost", "format_c_row", "format_table", "exact_distances",
@@ -145,6 +146,17 @@ C_BACKEND_ROWS = {"bisection": (C_BACKEND_ROW, {"backend": "auto"}),
                   "nlp": (NLP_C_BACKEND_ROW, {"backend": "auto", "jit": True})}
 
 
+def bench_actions(limits, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The benchmark's tentative actions: ``(actions (n, 2), vd (n,))`` from ``seed``.
+
+    vd uniform in ``[v_min, v_max]``, then the actions uniform over the action box
+    ``[-Pmax, Pmax] x [-Qmax, Qmax]`` (in that order of draws).
+    """
+    rng = np.random.default_rng(seed)
+    vd = rng.uniform(limits.v_min, limits.v_max, n)
+    return rng.uniform(-1.0, 1.0, (n, 2)) * [limits.p_max, limits.q_max], vd
+
+
 def bench_projection(
     *,
     n: int = 10_000,
@@ -202,10 +214,7 @@ def bench_projection(
                 projs[f"{m} (multi-start)"] = make_projector(
                     m, multistart=True, **({"region": region} if region else {}))
     any_p = next(iter(projs.values()))
-    lim = any_p.limits
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
+    actions, vd = bench_actions(any_p.limits, n, seed)
     ref_proj = make_projector("bisection", region=any_p.region)
     d_ref = exact_distances(any_p.region, actions, vd, ref_proj)
     rows = []
@@ -330,10 +339,7 @@ def bench_c_filter(projector, n: int = 10_000, seed: int = 0, repeat: int = 20,
         from cisopt.errors import InvalidParameterError
 
         raise InvalidParameterError("networks must name at least one network form; got ()")
-    lim = projector.limits
-    rng = np.random.default_rng(seed)
-    vd = rng.uniform(lim.v_min, lim.v_max, n)
-    actions = rng.uniform(-1.0, 1.0, (n, 2)) * [lim.p_max, lim.q_max]
+    actions, vd = bench_actions(projector.limits, n, seed)
     py = [projector.project(actions[j : j + 1], float(vd[j])) for j in range(n)]
     py_act = np.concatenate([r.action for r in py])
     py_st = np.concatenate([r.status for r in py])

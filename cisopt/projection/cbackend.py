@@ -245,7 +245,8 @@ class CBackend:
 
         why = ""
         try:
-            check_exportable(self._c_target())
+            target = self._c_target()  # built once: the nlp's is a qp projector
+            check_exportable(target)
         except InvalidParameterError as exc:
             why = f"the compiled backend implements what export_c does: {exc}"
         cc = find_c_compiler()
@@ -257,7 +258,7 @@ class CBackend:
             self.backend_reason = why
             return
         self._compiler = cc
-        self._clib = load_library(self._c_target(), cc)
+        self._clib = load_library(target, cc)
         self.backend_used = "c"
 
     def _c_target(self) -> Any:

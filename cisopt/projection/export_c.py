@@ -216,16 +216,19 @@ def check_exportable(projector: object) -> None:
         raise InvalidParameterError(
             "export_c implements the bisection projector without a fallback projector "
             f"(fallback=None, the lattice only); got fallback={projector.fallback.name!r}")
-    if projector.guarantee is not Guarantee.STABILITY:
-        raise InvalidParameterError(f"export_c needs guarantee STABILITY; got "
-                                    f"{projector.guarantee}")
-    region = projector.region
-    if region.activation != "tanh":
-        raise InvalidParameterError(f"export_c needs tanh hidden layers; got activation="
-                                    f"{region.activation!r}")
+    _check_guarantee_and_network(projector)
     if projector._fan.shape != (projector.n_directions, 2):
         raise InvalidParameterError(f"the projector's fan has shape {projector._fan.shape}; "
                                     f"expected ({projector.n_directions}, 2)")
+
+
+def _check_guarantee_and_network(p: Any) -> None:
+    """What every export needs: the stability guarantee and a tanh DNN2."""
+    if p.guarantee is not Guarantee.STABILITY:
+        raise InvalidParameterError(f"export_c needs guarantee STABILITY; got {p.guarantee}")
+    if p.region.activation != "tanh":
+        raise InvalidParameterError(f"export_c needs tanh hidden layers; got activation="
+                                    f"{p.region.activation!r}")
 
 
 def _check_qp_exportable(p: Any) -> None:
@@ -235,11 +238,7 @@ def _check_qp_exportable(p: Any) -> None:
             raise InvalidParameterError(
                 f"export_c implements the qp projector with {name}={want!r} only; got "
                 f"{name}={got!r}")
-    if p.guarantee is not Guarantee.STABILITY:
-        raise InvalidParameterError(f"export_c needs guarantee STABILITY; got {p.guarantee}")
-    if p.region.activation != "tanh":
-        raise InvalidParameterError(f"export_c needs tanh hidden layers; got activation="
-                                    f"{p.region.activation!r}")
+    _check_guarantee_and_network(p)
     fb = p.fallback
     if fb is None:
         return
@@ -795,6 +794,15 @@ static int cis_contains(const cis_bounds *b, double x, double y, double tol)
            && hypot(x, y) <= b->i_max + tol;
 }
 
+/* The box of the bounds intersected with the domain: (id_lo, id_hi, iq_lo, iq_hi). */
+static void cis_domain_box(double id_lo, double id_hi, double iq_max, double box[4])
+{
+    box[0] = py_max(id_lo, CIS_DOM_ID_LO);
+    box[1] = py_min(id_hi, CIS_DOM_ID_HI);
+    box[2] = py_max(-iq_max, CIS_DOM_IQ_LO);
+    box[3] = py_min(iq_max, CIS_DOM_IQ_HI);
+}
+
 /* ---- rays (rays.py; the ray type cis_ray is the network's, above) */
 /* rays.interval: [t_in, t_out] of u + t d in box (lo0, hi0, lo1, hi1) and |p| <= R. */
 static void cis_interval(double u0, double u1, double d0, double d1, const double box[4],
@@ -1202,10 +1210,7 @@ int cis_filter_project(double P, double Q, double vd, double soc, double out[2])
     b.id_hi = ex.id_hi - CIS_CURRENT_MARGIN;
     b.iq_max = ex.iq_max - CIS_CURRENT_MARGIN;
     b.i_max = ex.i_max - CIS_CURRENT_MARGIN;
-    box[0] = py_max(b.id_lo, CIS_DOM_ID_LO);
-    box[1] = py_min(b.id_hi, CIS_DOM_ID_HI);
-    box[2] = py_max(-b.iq_max, CIS_DOM_IQ_LO);
-    box[3] = py_min(b.iq_max, CIS_DOM_IQ_HI);
+    cis_domain_box(b.id_lo, b.id_hi, b.iq_max, box);
     ok = cis_hook(u0, u1, vd, &b, box, x);
     ok = ok && isfinite(x[0]) && isfinite(x[1]);
     /* 3. the hard guarantee: the final check, then the fallback chain (the fallback
@@ -1245,10 +1250,7 @@ int cis_filter_search(double u0, double u1, double vd, double id_lo, double id_h
 {
     double box[4];
     int ok;
-    box[0] = py_max(id_lo, CIS_DOM_ID_LO);
-    box[1] = py_min(id_hi, CIS_DOM_ID_HI);
-    box[2] = py_max(-iq_max, CIS_DOM_IQ_LO);
-    box[3] = py_min(iq_max, CIS_DOM_IQ_HI);
+    cis_domain_box(id_lo, id_hi, iq_max, box);
     cis_ev = 0;
     cis_it = 0;
     ok = cis_rays_one(u0, u1, vd, box, i_max, x);

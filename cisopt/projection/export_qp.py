@@ -60,6 +60,11 @@ QP_RAISES = 2
 QP_AS_GIVEN = 3
 
 
+def failure_reason(code: int, vd: float) -> str:
+    """The Python projector's reason for the search's code (empty where it found a point)."""
+    return QP_FAILURES[code].format(vd=vd) if code in QP_FAILURES else ""
+
+
 def qp_substitutions(p: Any, c: Any) -> dict[str, str]:
     """The ``$qp_*`` substitutions of :data:`QP_SOURCE` for the projector ``p``.
 
@@ -704,10 +709,7 @@ int cis_filter_qp_search(double u0, double u1, double vd, double id_lo, double i
     b.id_hi = id_hi;
     b.iq_max = iq_max;
     b.i_max = i_max;
-    box[0] = py_max(id_lo, CIS_DOM_ID_LO);
-    box[1] = py_min(id_hi, CIS_DOM_ID_HI);
-    box[2] = py_max(-iq_max, CIS_DOM_IQ_LO);
-    box[3] = py_min(iq_max, CIS_DOM_IQ_HI);
+    cis_domain_box(id_lo, id_hi, iq_max, box);
     cis_ev = 0;
     cis_it = 0;
     code = cis_qp_nearest(u0, u1, vd, &b, box, x, info);

@@ -149,7 +149,7 @@ class NLPProjector(CBackend, NearestSearch):
         """The search in C (``backend="c"``), then :meth:`_finish` (IPOPT) as in Python."""
         if self._clib is None:
             return super()._nearest(u, bk)
-        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_FAILURES, QP_RAISES
+        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_RAISES, failure_reason
 
         vd = float(bk.vd[0])
         code, x0, x1, ev, _, (s0, s1, lam) = self._clib.qp_search_one(
@@ -161,13 +161,13 @@ class NLPProjector(CBackend, NearestSearch):
             return PointSolution(np.array(u, dtype=float), True, ev, 0)
         if code in (11, 12):  # no search start: the Python search returns before IPOPT
             return PointSolution(np.array(u, dtype=float), False, ev, 0,
-                                 QP_FAILURES[code].format(vd=vd))
+                                 failure_reason(code, vd))
         start = np.array([s0, s1])
         if code == 1:
             out = self._finish(u, _LocalSolution(np.array([x0, x1]), True, 0, 0, "", lam),
                                start, bk, "")
         else:  # every local solve failed: IPOPT from the start
-            out = self._finish(u, None, start, bk, QP_FAILURES[code].format(vd=vd))
+            out = self._finish(u, None, start, bk, failure_reason(code, vd))
         out.evals += ev
         return out
 

@@ -588,7 +588,7 @@ class QPProjector(CBackend, NearestSearch):
         A point where the numpy search raises (C code 2) is searched by numpy, so
         that it fails the same way.
         """
-        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_FAILURES, QP_RAISES
+        from cisopt.projection.export_qp import QP_AS_GIVEN, QP_RAISES, failure_reason
 
         lib, n = self._clib, i_u.shape[0]
         if n == 1:
@@ -597,16 +597,13 @@ class QPProjector(CBackend, NearestSearch):
                 float(b.id_hi[0]), float(b.iq_max[0]), float(b.i_max))
             if code == QP_RAISES:
                 return super()._project(i_u, b)
-            good = code in (1, QP_AS_GIVEN)
-            why = "" if good else QP_FAILURES[code].format(vd=float(b.vd[0]))
-            return HookResult(np.array([[x0, x1]]), np.array([good]), np.array([ev]),
-                              np.array([it]), [why])
+            return HookResult(np.array([[x0, x1]]), np.array([code in (1, QP_AS_GIVEN)]),
+                              np.array([ev]), np.array([it]),
+                              [failure_reason(code, float(b.vd[0]))])
         out, code, evals, iters = lib.qp_search_many(i_u, b.vd, b.id_lo, b.id_hi, b.iq_max,
                                                      b.i_max)
         ok = (code == 1) | (code == QP_AS_GIVEN)
-        reason = ["" if c in (1, QP_AS_GIVEN, QP_RAISES) else
-                  QP_FAILURES[int(c)].format(vd=float(v))
-                  for c, v in zip(code.tolist(), b.vd.tolist(), strict=True)]
+        reason = [failure_reason(c, v) for c, v in zip(code.tolist(), b.vd.tolist(), strict=True)]
         for k in np.flatnonzero(code == QP_RAISES):
             h = super()._project(i_u[k:k + 1], b[np.array([k])])
             out[k], ok[k], evals[k], iters[k] = h.i[0], h.ok[0], h.evals[0], h.iterations[0]
