@@ -87,7 +87,8 @@ def test_unsafe_hook_output_is_never_executed():
 
 
 def test_solver_failure_falls_back_and_says_so(projectors):
-    nlp = make_projector("nlp", max_iter=1)
+    # IPOPT cut off before its first iteration (from its KKT warm start one is enough)
+    nlp = make_projector("nlp", max_iter=0)
     res = nlp.project_currents([(171.5, 18.0, -8.7)])
     assert res.status[0] == Status.FALLBACK
     assert "IPOPT" in res.reason[0]

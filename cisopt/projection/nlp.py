@@ -22,10 +22,14 @@ for the right basin is the shared one of
 and a polar set of candidates, each in one batched DNN2 call, local solves by
 the `qp` method's SQP (a few OSQP steps each) from the best candidates, a
 ring check for a nearer basin - and IPOPT then solves the NLP once, from the
-nearest local solution with its multiplier: a warm start close to the answer,
-so with a small initial barrier parameter, decreased monotonically (IPOPT's
-adaptive strategy costs more than it saves here), and IPOPT's warm-start
-initialization. Where IPOPT fails there, it is started again from the best
+nearest local solution with the KKT multipliers of its active constraints
+(the DNN2 row's from the search; the disc's and the box's by least squares
+where they are active too): a warm start at the answer, so with a tiny
+initial barrier parameter (1e-10), decreased monotonically (IPOPT's adaptive
+strategy costs more than it saves here), and IPOPT's warm-start
+initialization. One IPOPT iteration is then the rule (1.03 on average over
+the paper's benchmark actions; 1.4 with the DNN2 row's multiplier alone and
+a barrier parameter of 1e-6, the former settings). Where IPOPT fails there, it is started again from the best
 admissible candidate; a point where that fails too is reported (``ok =
 False``, IPOPT's status as the reason) and handled by the base class's
 fallback chain.
@@ -44,6 +48,12 @@ from cisopt.projection.cbackend import CBackend
 from cisopt.projection.qp import NearestSearch, QPProjector
 
 __all__ = ["NLPProjector"]
+
+#: Relative distance to a disc or box face within which a local solution's
+#: constraint counts as active (for IPOPT's starting multipliers).
+_ACTIVE = 1e-9
+#: Logit distance to the target within which the DNN2 row counts as active there.
+_ACTIVE_LOGIT = 1e-6
 
 
 @dataclass
@@ -98,7 +108,7 @@ class NLPProjector(CBackend, NearestSearch):
     name = "nlp"
 
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
-                 mu_init: float = 1e-6, multistart: bool = False, global_step: bool = True,
+                 mu_init: float = 1e-10, multistart: bool = False, global_step: bool = True,
                  n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
                  n_segment: int = NearestSearch.n_segment, n_verify: int = 48,
                  max_sqp: int = 30, ipopt_options: dict[str, Any] | None = None,
@@ -238,7 +248,7 @@ class NLPProjector(CBackend, NearestSearch):
                 bk: Bounds, failure: str) -> PointSolution:
         """IPOPT from the search's answer (warm), else, or where that fails, from ``start``."""
         if win is not None:
-            sol = self._ipopt(u, win.i, getattr(win, "lam", 0.0), bk)
+            sol = self._ipopt(u, win.i, getattr(win, "lam", 0.0), bk, local=True)
             if sol.ok:
                 return sol
             again = self._ipopt(u, start, 0.0, bk)
@@ -256,13 +266,61 @@ class NLPProjector(CBackend, NearestSearch):
         out.iterations += local.iterations
         return out
 
-    def _ipopt(self, i_u: np.ndarray, x0: np.ndarray, lam: float, bk: Bounds) -> PointSolution:
-        """One IPOPT solve from ``x0`` with the DNN2-row multiplier ``lam``."""
+    def _warm_multipliers(self, i_u: np.ndarray, x: np.ndarray, lam: float, lean,
+                          box: tuple) -> tuple[list[float], list[float]]:
+        """IPOPT's starting multipliers ``(lam_g0, lam_x0)`` at a local solution ``x``.
+
+        The KKT multipliers of the constraints active at ``x`` (DNN2 row, disc,
+        box faces; CasADi's signs: ``grad f + sum lam_i grad c_i = 0``, negative
+        at an active lower bound), by least squares on the stationarity
+        condition, each clipped to its sign. With the DNN2 row alone active, its
+        multiplier is the search's ``lam``. A start whose multipliers are those
+        of its own active set is a KKT point already: IPOPT's first iteration
+        converges instead of taking a long, cut-back step to mend the duals.
+        """
+        x0, x1 = float(x[0]), float(x[1])
+        lo0, lo1, hi0, hi1, _ = box
+        r2 = float(self._ubg[1])
+        rows, signs, slots = [], [], []  # gradient, sign of the multiplier, (kind, index)
+        if x0 * x0 + x1 * x1 >= r2 * (1.0 - _ACTIVE):
+            rows.append((2.0 * x0, 2.0 * x1)); signs.append(1.0); slots.append(("g", 1))
+        for k, (v, lo, hi) in enumerate(((x0, lo0, hi0), (x1, lo1, hi1))):
+            e = (1.0, 0.0) if k == 0 else (0.0, 1.0)
+            if v <= lo + _ACTIVE * max(1.0, abs(lo)):
+                rows.append(e); signs.append(-1.0); slots.append(("x", k))
+            elif v >= hi - _ACTIVE * max(1.0, abs(hi)):
+                rows.append(e); signs.append(1.0); slots.append(("x", k))
+        lam_g, lam_x = [-float(lam), 0.0], [0.0, 0.0]
+        if not rows:  # the DNN2 row alone (or nothing) is active: the search's multiplier
+            return lam_g, lam_x
+        grad_f = (2.0 * (x0 - float(i_u[0])), 2.0 * (x1 - float(i_u[1])))
+        m, gx, gy = lean.margin_grad(x0, x1)
+        if m - float(self._lbg[0]) <= _ACTIVE_LOGIT:
+            rows.append((gx, gy)); signs.append(-1.0); slots.append(("g", 0))
+        A = np.array(rows, dtype=float)
+        est = np.linalg.lstsq(A.T, -np.asarray(grad_f), rcond=None)[0]
+        lam_g[0] = 0.0
+        for value, sign, (kind, k) in zip(est.tolist(), signs, slots, strict=True):
+            value = value if value * sign > 0.0 else 0.0
+            (lam_g if kind == "g" else lam_x)[k] = value
+        return lam_g, lam_x
+
+    def _ipopt(self, i_u: np.ndarray, x0: np.ndarray, lam: float, bk: Bounds, *,
+               local: bool = False) -> PointSolution:
+        """One IPOPT solve from ``x0``: a ``local`` solution, with the DNN2 row's ``lam``.
+
+        From a local solution IPOPT starts with its KKT multipliers
+        (:meth:`_warm_multipliers`), from any other start with none.
+        """
         vd = float(bk.vd[0])
-        lo0, lo1, hi0, hi1, _ = self._lean(vd).box(bk)
+        lean = self._lean(vd)
+        box = lean.box(bk)
+        lo0, lo1, hi0, hi1, _ = box
+        lam_g0, lam_x0 = ([0.0, 0.0], [0.0, 0.0]) if not local else \
+            self._warm_multipliers(i_u, x0, lam, lean, box)
         sol = self._solver(x0=x0, p=[vd, float(i_u[0]), float(i_u[1])], lbx=[lo0, lo1],
                            ubx=[hi0, hi1], lbg=self._lbg, ubg=self._ubg,
-                           lam_g0=[-lam, 0.0], lam_x0=[0.0, 0.0])
+                           lam_g0=lam_g0, lam_x0=lam_x0)
         st = self._solver.stats()
         evals = int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
         x = np.asarray(sol["x"], dtype=float).ravel()

@@ -186,6 +186,19 @@ class LeanDNN2:
             h = np.tanh(h @ WT + b)
         return (h @ self._w32).astype(np.float64) + self._b
 
+    def margin_grad(self, x0: float, x1: float) -> tuple[float, float, float]:
+        """Margin and gradient (two floats) of the logit at one point (reverse mode)."""
+        h = np.tanh(np.dot(self._a_rows, (x0, x1)) + self._c0)
+        ds = [1.0 - h * h]
+        for WT, b, _ in self._hidden:
+            h = np.tanh(np.dot(h, WT) + b)
+            ds.append(1.0 - h * h)
+        az = self._w * ds[-1]
+        for k in range(len(self._hidden) - 1, -1, -1):
+            az = np.dot(az, self._hidden[k][2]) * ds[k]
+        g = np.dot(az, self._a_rows)
+        return float(np.dot(self._w, h)) + self._b, float(g[0]), float(g[1])
+
     def margin_grad_hess(self, x0: float, x1: float) -> tuple[float, float, float, Any]:
         """Margin, gradient (two floats) and Hessian ``(2, 2)`` of the logit at one point.
 
