@@ -628,6 +628,21 @@ def test_agent_config_refuses_by_field(field, value, match):
         AgentConfig(**{field: value})
 
 
+# ------------------------------------------------------------- projector options (Python API)
+@pytest.mark.parametrize("field, value, match", [
+    ("mu_init", 0.0, r"mu_init must be a finite number > 0 and <= 1000; got 0.0"),
+    ("cold_mu_init", float("nan"), r"cold_mu_init must be a finite number > 0 .*; got nan"),
+    ("tol", -1e-8, r"tol must be a finite number > 0 and <= 1; got -1e-08"),
+    ("delta", 2.0, r"delta must be a finite number >= 0 and <= 1; got 2.0"),
+    ("max_iter", 3.0, r"max_iter must be an integer in \[0, 100000\]; got 3.0"),
+])
+def test_nlp_options_refused_by_field(field, value, match):
+    from cisopt.projection import make_projector
+
+    with pytest.raises(InvalidParameterError, match=match):
+        make_projector("nlp", **{field: value})
+
+
 # ------------------------------------------------------------- positive controls
 class _Reached(Exception):
     """Raised by a stub in place of the real work: every check before it passed."""

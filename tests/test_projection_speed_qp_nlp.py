@@ -121,6 +121,7 @@ def test_lean_dnn2_matches_the_region(regions):
         assert abs(m + offset - z[k]) <= 1e-12 * max(1.0, abs(z[k]))
         assert np.allclose([g0, g1], grad[k, 1:], rtol=0, atol=1e-12)
         assert abs(lean.margins(np.array([[i0, i1]]))[0] - m) <= 1e-12
+        assert np.allclose(lean.margin_grad(i0, i1), (m, g0, g1), rtol=0, atol=1e-12)
         # the Hessian against central differences of the region's own gradient
         h = 1e-5
         fd = np.array([(region.grad_logit(ops[k] + h * e)[1][0, 1:]
@@ -172,3 +173,49 @@ def test_no_solver_fallback_on_two_thousand_actions(method, system):
     res = [p.project(a[k:k + 1], float(v[k])) for k in range(len(a))]
     bad = [r.reason[0] for r in res if r.status[0] in (Status.FALLBACK, Status.INFEASIBLE)]
     assert not bad, bad[:5]
+
+
+class _Recorder:
+    """IPOPT's solver function, recording each call's starting and final multipliers."""
+
+    def __init__(self, solver):
+        self.solver, self.calls = solver, []
+
+    def __call__(self, **kw):
+        out = self.solver(**kw)
+        self.calls.append((np.r_[kw["lam_g0"], kw["lam_x0"]],
+                           np.r_[np.asarray(out["lam_g"]).ravel(),
+                                 np.asarray(out["lam_x"]).ravel()],
+                           int(self.solver.stats()["iter_count"])))
+        return out
+
+    def stats(self):
+        return self.solver.stats()
+
+
+@pytest.mark.parametrize("system", ["paper", "pq-lcl"])
+def test_ipopt_starts_at_a_kkt_point(system):
+    """IPOPT's warm start carries the KKT multipliers of the search's local solution.
+
+    Checked against IPOPT's own multipliers at its answer (an independent
+    computation: IPOPT's primal-dual iterates) on the actions that need a
+    projection, among them some where the disc or a box face is active beside
+    the DNN2 row; and so IPOPT needs one iteration from there (it needed two
+    to four from the DNN2 row's multiplier alone).
+    """
+    region = load_default_region(system_params(system))
+    p = make_projector("nlp", region=region)
+    a, v = _actions(p, 120, seed=17)
+    need = ~p.admissible(v, a / v[:, None])
+    p._solver = rec = _Recorder(p._solver)
+    res = p.project(a[need], v[need])
+    assert (res.status == Status.PROJECTED).all()
+    assert len(rec.calls) == int(need.sum()) >= 20  # one IPOPT call each: the warm one
+    several = 0
+    for start, final, _ in rec.calls:
+        scale = max(1.0, float(np.abs(final).max()))
+        # (the search solves to its step tolerance: the DNN2 row to ~1e-4 relative)
+        assert np.allclose(start, final, rtol=0, atol=1e-3 * scale)
+        several += int(np.count_nonzero(start) > 1)
+    assert several >= 1  # a point with the disc or a box face active beside the DNN2 row
+    assert np.mean([c[2] == 1 for c in rec.calls]) >= 0.9

@@ -570,12 +570,14 @@ class Projector(ABC):
                 for j in sel:
                     why[j] = f"final check raised {type(exc).__name__}: {exc}"
             evals[todo[sel]] += ev
-        for j, k in enumerate(todo):
-            i[k], status[k], reasons[k] = out[j], Status.PROJECTED, why[j]
-            if good[j]:
-                if own_fallback[j]:
-                    status[k] = Status.FALLBACK
-                continue
+        # the checked outputs in one go (a third of a batch is moved: no Python loop over them)
+        i[todo] = out
+        status[todo] = np.where(good & own_fallback, Status.FALLBACK, Status.PROJECTED)
+        for j, text in enumerate(why):
+            if text:
+                reasons[todo[j]] = text
+        for j in np.flatnonzero(~good).tolist():
+            k = int(todo[j])
             if not reasons[k]:
                 reasons[k] = "output failed the final admissibility check"
             ik, st, ek, extra = self._fallback(i_u[k], b[j])

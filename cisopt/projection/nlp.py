@@ -29,14 +29,16 @@ initial barrier parameter (1e-10), decreased monotonically (IPOPT's adaptive
 strategy costs more than it saves here), and IPOPT's warm-start
 initialization. One IPOPT iteration is then the rule (1.03 on average over
 the paper's benchmark actions; 1.4 with the DNN2 row's multiplier alone and
-a barrier parameter of 1e-6, the former settings). Where IPOPT fails there, it is started again from the best
-admissible candidate; a point where that fails too is reported (``ok =
+a barrier parameter of 1e-6, the former settings). Where IPOPT fails there,
+it is started again from the best admissible candidate; a point where that
+fails too is reported (``ok =
 False``, IPOPT's status as the reason) and handled by the base class's
 fallback chain.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +48,7 @@ from cisopt.errors import InvalidParameterError
 from cisopt.projection.base import Bounds, PointSolution
 from cisopt.projection.cbackend import CBackend
 from cisopt.projection.qp import NearestSearch, QPProjector
+from cisopt.validate import finite_in_range, integer_in_range
 
 __all__ = ["NLPProjector"]
 
@@ -54,6 +57,42 @@ __all__ = ["NLPProjector"]
 _ACTIVE = 1e-9
 #: Logit distance to the target within which the DNN2 row counts as active there.
 _ACTIVE_LOGIT = 1e-6
+#: Stationarity residual, relative to the objective's gradient, above which a
+#: search's answer is not taken for a KKT point (its multipliers not estimated).
+_KKT_TOL = 1e-3
+
+
+class _Ipopt:
+    """The projector's two IPOPT solvers: from a KKT point (warm), and from any other start.
+
+    ``solver(cold=..., **inputs)`` calls one; :meth:`stats` are the last call's.
+    """
+
+    def __init__(self, warm: Any, cold: Any) -> None:
+        self.warm, self.cold, self._last = warm, cold, warm
+
+    def __call__(self, *, cold: bool = False, **inputs: Any) -> Any:
+        self._last = self.cold if cold else self.warm
+        return self._last(**inputs)
+
+    def stats(self) -> dict:
+        return self._last.stats()
+
+
+def _stationary_multipliers(grads: list[tuple[float, float]], r0: float,
+                            r1: float) -> list[float]:
+    """Least-squares ``lam`` of ``sum_i lam_i grads[i] = (r0, r1)`` (closed form for 1 or 2)."""
+    if len(grads) == 1:
+        (a0, a1), = grads
+        n2 = a0 * a0 + a1 * a1
+        return [(a0 * r0 + a1 * r1) / n2 if n2 > 0.0 else 0.0]
+    if len(grads) == 2:
+        (a0, a1), (b0, b1) = grads
+        det = a0 * b1 - a1 * b0
+        if abs(det) > 1e-12 * math.hypot(a0, a1) * math.hypot(b0, b1):
+            return [(r0 * b1 - r1 * b0) / det, (a0 * r1 - a1 * r0) / det]
+    A = np.array(grads, dtype=float).T
+    return np.linalg.lstsq(A, np.array([r0, r1]), rcond=None)[0].tolist()
 
 
 @dataclass
@@ -73,8 +112,10 @@ class NLPProjector(CBackend, NearestSearch):
             solver tolerances.
         max_iter: IPOPT iteration limit.
         tol: IPOPT tolerance.
-        mu_init: IPOPT's initial barrier parameter (small: IPOPT starts at a
-            local solution of the search).
+        mu_init: IPOPT's initial barrier parameter from a KKT point (the
+            search's local solution with its multipliers; tiny: one iteration).
+        cold_mu_init: The same from any other start (a local solution that is
+            no KKT point, or the search's best candidate after a failure).
         multistart: Also solve from the bisection answer and keep the nearest
             admissible candidate (needs the composed fallback).
         global_step: The batched global first step
@@ -108,7 +149,8 @@ class NLPProjector(CBackend, NearestSearch):
     name = "nlp"
 
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
-                 mu_init: float = 1e-10, multistart: bool = False, global_step: bool = True,
+                 mu_init: float = 1e-10, cold_mu_init: float = 1e-6, multistart: bool = False,
+                 global_step: bool = True,
                  n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
                  n_segment: int = NearestSearch.n_segment, n_verify: int = 48,
                  max_sqp: int = 30, ipopt_options: dict[str, Any] | None = None,
@@ -116,8 +158,13 @@ class NLPProjector(CBackend, NearestSearch):
         super().__init__(*args, **kwargs)
         self._set_multistart(multistart)
         self._set_search(global_step, n_rays, n_radii, n_segment, n_verify)
-        self._options = (float(delta), int(max_iter), float(tol), float(mu_init),
-                         dict(ipopt_options or {}))
+        self._options = (
+            finite_in_range("delta", delta, 0.0, 1.0), integer_in_range("max_iter", max_iter, 0,
+                                                                        100_000),
+            finite_in_range("tol", tol, 0.0, 1.0, lo_open=True),
+            finite_in_range("mu_init", mu_init, 0.0, 1e3, lo_open=True),
+            finite_in_range("cold_mu_init", cold_mu_init, 0.0, 1e3, lo_open=True),
+            dict(ipopt_options or {}))
         # the search's local solver: the qp method's SQP on the same target set
         self._sqp = QPProjector(self.region, self.limits, tau=self.tau, delta=float(delta),
                                 max_sqp=max_sqp, global_step=False)
@@ -189,7 +236,7 @@ class NLPProjector(CBackend, NearestSearch):
             return
         import casadi as ca
 
-        delta, max_iter, tol, mu_init, extra = self._options
+        delta, max_iter, tol, mu_init, cold_mu_init, extra = self._options
         region = self.region
         x = ca.MX.sym("x", 2)
         p = ca.MX.sym("p", 3)  # vd, iu_d, iu_q
@@ -232,8 +279,12 @@ class NLPProjector(CBackend, NearestSearch):
         if self.jit:  # the NLP's functions compiled by the system C compiler
             opts.update({"jit": True, "compiler": "shell",
                          "jit_options": {"flags": ["-O2"], "verbose": False}})
-        self._solver = ca.nlpsol("cis_projection", "ipopt", {"x": x, "p": p, "f": obj, "g": g},
-                                 opts)
+        nlp = {"x": x, "p": p, "f": obj, "g": g}
+        self._solver = _Ipopt(
+            ca.nlpsol("cis_projection", "ipopt", nlp, opts),
+            # from a start that is not a KKT point: the former, larger barrier parameter
+            ca.nlpsol("cis_projection_cold", "ipopt", nlp,
+                      {**opts, "ipopt.mu_init": float(cold_mu_init)}))
         self._solvers[id(self.region)] = (self.region, self._solver)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])
@@ -267,60 +318,72 @@ class NLPProjector(CBackend, NearestSearch):
         return out
 
     def _warm_multipliers(self, i_u: np.ndarray, x: np.ndarray, lam: float, lean,
-                          box: tuple) -> tuple[list[float], list[float]]:
+                          box: tuple) -> tuple[list[float], list[float]] | None:
         """IPOPT's starting multipliers ``(lam_g0, lam_x0)`` at a local solution ``x``.
 
         The KKT multipliers of the constraints active at ``x`` (DNN2 row, disc,
         box faces; CasADi's signs: ``grad f + sum lam_i grad c_i = 0``, negative
         at an active lower bound), by least squares on the stationarity
-        condition, each clipped to its sign. With the DNN2 row alone active, its
-        multiplier is the search's ``lam``. A start whose multipliers are those
-        of its own active set is a KKT point already: IPOPT's first iteration
-        converges instead of taking a long, cut-back step to mend the duals.
+        condition at ``x``, each clipped to its sign (the DNN2 row counts as
+        active where the search's multiplier ``lam`` is positive or its margin
+        is at the target; the search's ``lam`` itself is that of its last QP,
+        a step behind). A start with the multipliers of its own active set is a
+        KKT point already: IPOPT's first iteration converges instead of taking a
+        long, cut-back step to mend the duals. ``None`` where ``x`` is no KKT
+        point (no active constraint, or a stationarity residual above
+        ``_KKT_TOL``: a search that ended short of stationarity).
         """
         x0, x1 = float(x[0]), float(x[1])
         lo0, lo1, hi0, hi1, _ = box
         r2 = float(self._ubg[1])
-        rows, signs, slots = [], [], []  # gradient, sign of the multiplier, (kind, index)
+        active = []  # (gradient, sign of the multiplier, (kind, index))
         if x0 * x0 + x1 * x1 >= r2 * (1.0 - _ACTIVE):
-            rows.append((2.0 * x0, 2.0 * x1)); signs.append(1.0); slots.append(("g", 1))
+            active.append(((2.0 * x0, 2.0 * x1), 1.0, ("g", 1)))
         for k, (v, lo, hi) in enumerate(((x0, lo0, hi0), (x1, lo1, hi1))):
             e = (1.0, 0.0) if k == 0 else (0.0, 1.0)
             if v <= lo + _ACTIVE * max(1.0, abs(lo)):
-                rows.append(e); signs.append(-1.0); slots.append(("x", k))
+                active.append((e, -1.0, ("x", k)))
             elif v >= hi - _ACTIVE * max(1.0, abs(hi)):
-                rows.append(e); signs.append(1.0); slots.append(("x", k))
-        lam_g, lam_x = [-float(lam), 0.0], [0.0, 0.0]
-        if not rows:  # the DNN2 row alone (or nothing) is active: the search's multiplier
-            return lam_g, lam_x
-        grad_f = (2.0 * (x0 - float(i_u[0])), 2.0 * (x1 - float(i_u[1])))
+                active.append((e, 1.0, ("x", k)))
         m, gx, gy = lean.margin_grad(x0, x1)
-        if m - float(self._lbg[0]) <= _ACTIVE_LOGIT:
-            rows.append((gx, gy)); signs.append(-1.0); slots.append(("g", 0))
-        A = np.array(rows, dtype=float)
-        est = np.linalg.lstsq(A.T, -np.asarray(grad_f), rcond=None)[0]
-        lam_g[0] = 0.0
-        for value, sign, (kind, k) in zip(est.tolist(), signs, slots, strict=True):
-            value = value if value * sign > 0.0 else 0.0
-            (lam_g if kind == "g" else lam_x)[k] = value
+        if lam > 0.0 or m - float(self._lbg[0]) <= _ACTIVE_LOGIT:
+            active.append(((gx, gy), -1.0, ("g", 0)))
+        lam_g, lam_x = [0.0, 0.0], [0.0, 0.0]
+        if not active:  # on no constraint: not a local solution of the projection
+            return None
+        f0, f1 = 2.0 * (x0 - float(i_u[0])), 2.0 * (x1 - float(i_u[1]))
+        est = _stationary_multipliers([g for g, _, _ in active], -f0, -f1)
+        lams = [value if value * sign > 0.0 else 0.0
+                for value, (_, sign, _) in zip(est, active, strict=True)]
+        r0 = f0 + sum(lm * g[0] for lm, (g, _, _) in zip(lams, active, strict=True))
+        r1 = f1 + sum(lm * g[1] for lm, (g, _, _) in zip(lams, active, strict=True))
+        if math.hypot(r0, r1) > _KKT_TOL * max(1.0, math.hypot(f0, f1)):
+            # not a KKT point after all (the search ended short of stationarity): its
+            # multipliers would mislead IPOPT, the search's own is the better guess
+            return None
+        for lm, (_, _, (kind, k)) in zip(lams, active, strict=True):
+            (lam_g if kind == "g" else lam_x)[k] = lm
         return lam_g, lam_x
 
     def _ipopt(self, i_u: np.ndarray, x0: np.ndarray, lam: float, bk: Bounds, *,
                local: bool = False) -> PointSolution:
         """One IPOPT solve from ``x0``: a ``local`` solution, with the DNN2 row's ``lam``.
 
-        From a local solution IPOPT starts with its KKT multipliers
-        (:meth:`_warm_multipliers`), from any other start with none.
+        From a local solution that is a KKT point IPOPT starts with its KKT
+        multipliers (:meth:`_warm_multipliers`) and the barrier parameter
+        ``mu_init``; from any other start (with the search's ``lam``, or none)
+        the ``cold_mu_init`` solver: a tiny barrier parameter far from a
+        solution makes IPOPT crawl along the boundary, or end in a farther basin.
         """
         vd = float(bk.vd[0])
         lean = self._lean(vd)
         box = lean.box(bk)
         lo0, lo1, hi0, hi1, _ = box
-        lam_g0, lam_x0 = ([0.0, 0.0], [0.0, 0.0]) if not local else \
-            self._warm_multipliers(i_u, x0, lam, lean, box)
+        warm = self._warm_multipliers(i_u, x0, lam, lean, box) if local else None
+        lam_g0, lam_x0 = warm if warm is not None else ([-float(lam), 0.0], [0.0, 0.0])
         sol = self._solver(x0=x0, p=[vd, float(i_u[0]), float(i_u[1])], lbx=[lo0, lo1],
                            ubx=[hi0, hi1], lbg=self._lbg, ubg=self._ubg,
-                           lam_g0=lam_g0, lam_x0=lam_x0)
+                           lam_g0=lam_g0, lam_x0=lam_x0, cold=warm is None)
         st = self._solver.stats()
         evals = int(st.get("n_call_nlp_g", 0) or 0) + int(st.get("n_call_nlp_jac_g", 0) or 0)
         x = np.asarray(sol["x"], dtype=float).ravel()
