@@ -7,7 +7,8 @@ quadratic objective ``|x - p|^2`` and one nonlinear constraint ``|x|^2 <= 1``
 (no network) - solved repeatedly through CasADi, side by side in one run:
 
 * IPOPT (the `nlp` projector's solver, with its print options), also cut off
-  after 0 and 3 iterations: its fixed cost per call, and per iteration;
+  after 0 and 1 iterations: its fixed cost per call, and that of the one
+  iteration the `nlp` projector's call takes from its KKT warm start;
 * CasADi's own ``sqpmethod`` with its ``qrqp`` QP solver (for comparison).
 
 It prints the median wall time per call, IPOPT's iterations, and the
@@ -53,12 +54,12 @@ def main() -> None:
     quiet = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
     solvers = {
         "IPOPT": ca.nlpsol("floor_ipopt", "ipopt", prob, quiet),
-        # what one call costs before its first iteration, and with the 3 iterations the
-        # nlp projector's warm-started call typically takes
+        # what one call costs before its first iteration, and with the one iteration the
+        # nlp projector's call takes from the search's KKT point
         "IPOPT, max_iter 0 (set-up and return)": ca.nlpsol(
             "floor_ipopt0", "ipopt", prob, {**quiet, "ipopt.max_iter": 0}),
-        "IPOPT, max_iter 3": ca.nlpsol("floor_ipopt3", "ipopt", prob,
-                                       {**quiet, "ipopt.max_iter": 3}),
+        "IPOPT, max_iter 1": ca.nlpsol("floor_ipopt1", "ipopt", prob,
+                                       {**quiet, "ipopt.max_iter": 1}),
         "sqpmethod + qrqp": ca.nlpsol("floor_sqp", "sqpmethod", prob, {
             "qpsol": "qrqp", "print_time": False, "print_header": False,
             "print_iteration": False, "print_status": False,
