@@ -23,15 +23,16 @@ and a polar set of candidates, each in one batched DNN2 call, local solves by
 the `qp` method's SQP (a few OSQP steps each) from the best candidates, a
 ring check for a nearer basin - and IPOPT then solves the NLP once, from the
 nearest local solution with the KKT multipliers of its active constraints
-(the DNN2 row's from the search; the disc's and the box's by least squares
-where they are active too): a warm start at the answer, so with a tiny
+(the DNN2 row, the disc, the box faces; by least squares on the
+stationarity condition there): a warm start at the answer, so with a tiny
 initial barrier parameter (1e-10), decreased monotonically (IPOPT's adaptive
 strategy costs more than it saves here), and IPOPT's warm-start
-initialization. One IPOPT iteration is then the rule (1.03 on average over
-the paper's benchmark actions; 1.4 with the DNN2 row's multiplier alone and
-a barrier parameter of 1e-6, the former settings). Where IPOPT fails there,
-it is started again from the best admissible candidate; a point where that
-fails too is reported (``ok =
+initialization. One IPOPT iteration is then the rule: 1.00 on average over
+the paper's 664 projected benchmark actions, 1.00-1.18 on the other presets,
+against 1.4-1.8 with the search's DNN2-row multiplier alone and a barrier
+parameter of 1e-6 (the former settings, still those of a start that is no
+KKT point). Where IPOPT fails there, it is started again from the best
+admissible candidate; a point where that fails too is reported (``ok =
 False``, IPOPT's status as the reason) and handled by the base class's
 fallback chain.
 """
