@@ -29,9 +29,9 @@ initial barrier parameter (1e-10), decreased monotonically (IPOPT's adaptive
 strategy costs more than it saves here), and IPOPT's warm-start
 initialization. One IPOPT iteration is then the rule: 1.00 on average over
 the paper's 664 projected benchmark actions, 1.00-1.18 on the other presets,
-against 1.4-1.8 with the search's DNN2-row multiplier alone and a barrier
-parameter of 1e-6 (the former settings, still those of a start that is no
-KKT point). Where IPOPT fails there, it is started again from the best
+against 2.6 on the paper's with the search's DNN2-row multiplier alone and a
+barrier parameter of 1e-6 (the former settings; the barrier parameter is
+still that of a start that is no KKT point). Where IPOPT fails there, it is started again from the best
 admissible candidate; a point where that fails too is reported (``ok =
 False``, IPOPT's status as the reason) and handled by the base class's
 fallback chain.
