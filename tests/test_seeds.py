@@ -103,23 +103,29 @@ def test_shipped_seed_folders_are_what_they_say():
 
     from cisopt.agents import agents_dir, load_shipped_policy, seed_policies, shipped_seeds
 
-    for name, projector, algorithm, least in (
-            ("td3-limits", "limits", "td3", 5), ("safe-td3-bisection", "bisection", "td3", 5),
-            ("safe-td3-nlp", "nlp", "td3", 5), ("safe-td3-qp", "qp", "td3", 5),
-            ("safe-td3-robust", "bisection", "td3", 5),
-            ("td3-lagrangian", "limits", "td3-lagrangian", 2)):
-        seeds = shipped_seeds(name)
-        assert len(seeds) >= least and seeds == list(range(len(seeds))), name
-        for k, path in seed_policies(agents_dir() / name):
-            cfg = load_shipped_policy(name, seed=k).config
+    for name, projector, algorithm, least, system, scenario in (
+            ("td3-limits", "limits", "td3", 5, "paper", "nominal"),
+            ("safe-td3-bisection", "bisection", "td3", 5, "paper", "nominal"),
+            ("safe-td3-nlp", "nlp", "td3", 5, "paper", "nominal"),
+            ("safe-td3-qp", "qp", "td3", 5, "paper", "nominal"),
+            ("safe-td3-robust", "bisection", "td3", 5, "paper", "uncertain-grid"),
+            ("td3-limits-ug", "limits", "td3", 5, "paper", "uncertain-grid"),
+            ("td3-lagrangian", "limits", "td3-lagrangian", 2, "paper", "nominal")):
+        seeds = shipped_seeds(name, system)
+        assert len(seeds) >= least and seeds == list(range(len(seeds))), (name, system)
+        for k, path in seed_policies(agents_dir(system) / name):
+            cfg = load_shipped_policy(name, system, seed=k).config
             assert (cfg["seed"], cfg["steps"], cfg["projector"]) == (k, 40_000, projector)
+            assert (cfg["system"], cfg.get("scenario", "nominal")) == (system, scenario)
             assert cfg["region_penalty"] == 1.0
             assert cfg.get("algorithm", "td3") == algorithm, (name, k)
             manifest = json.loads((path.parent / "manifest.json").read_text())
             assert manifest["seed"] == k and manifest["torch_threads"] == 1
             with (path.parent / "training_log.csv").open() as fh:
                 rows = list(csv.DictReader(fh))
-            assert sum(int(r["length"]) for r in rows) == 40_000
+            # the log holds whole episodes: one cut short by a collapse can leave the last,
+            # unfinished one (< 50 steps) out
+            assert 40_000 - 50 < sum(int(r["length"]) for r in rows) <= 40_000, (name, k)
             if projector in ("bisection", "nlp", "qp"):  # safe exploration: nothing truly
                 # unstable executed while it learned
                 assert all(int(r["truly_unstable_steps"]) == 0 for r in rows)
