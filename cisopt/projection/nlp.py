@@ -31,10 +31,10 @@ initialization. One IPOPT iteration is then the rule: 1.00 on average over
 the paper's 664 projected benchmark actions, 1.00-1.18 on the other presets,
 against 2.6 on the paper's with the search's DNN2-row multiplier alone and a
 barrier parameter of 1e-6 (the former settings; the barrier parameter is
-still that of a start that is no KKT point). Where IPOPT fails there, it is started again from the best
-admissible candidate; a point where that fails too is reported (``ok =
-False``, IPOPT's status as the reason) and handled by the base class's
-fallback chain.
+still that of a start that is no KKT point). Where IPOPT fails there, it
+is started again from the best admissible candidate; a point where that
+fails too is reported (``ok = False``, IPOPT's status as the reason) and
+handled by the base class's fallback chain.
 """
 
 from __future__ import annotations
