@@ -110,7 +110,11 @@ def test_shipped_seed_folders_are_what_they_say():
             ("safe-td3-qp", "qp", "td3", 5, "paper", "nominal"),
             ("safe-td3-robust", "bisection", "td3", 5, "paper", "uncertain-grid"),
             ("td3-limits-ug", "limits", "td3", 5, "paper", "uncertain-grid"),
-            ("td3-lagrangian", "limits", "td3-lagrangian", 2, "paper", "nominal")):
+            ("td3-lagrangian", "limits", "td3-lagrangian", 2, "paper", "nominal"),
+            # the agents trained on the non-convex preset, one per projector (issue 17, item 6)
+            ("safe-td3-bisection", "bisection", "td3", 3, "pq-lcl", "nominal"),
+            ("safe-td3-nlp", "nlp", "td3", 3, "pq-lcl", "nominal"),
+            ("safe-td3-qp", "qp", "td3", 3, "pq-lcl", "nominal")):
         seeds = shipped_seeds(name, system)
         assert len(seeds) >= least and seeds == list(range(len(seeds))), (name, system)
         for k, path in seed_policies(agents_dir(system) / name):
