@@ -87,8 +87,9 @@ def test_unsafe_hook_output_is_never_executed():
 
 
 def test_solver_failure_falls_back_and_says_so(projectors):
-    # IPOPT cut off before its first iteration (from its KKT warm start one is enough)
-    nlp = make_projector("nlp", max_iter=0)
+    # IPOPT cut off before its first iteration, with a tolerance its start cannot meet
+    # (from the search's KKT point its convergence test at the start passes otherwise)
+    nlp = make_projector("nlp", max_iter=0, tol=1e-15, ipopt_options={"constr_viol_tol": 1e-30})
     res = nlp.project_currents([(171.5, 18.0, -8.7)])
     assert res.status[0] == Status.FALLBACK
     assert "IPOPT" in res.reason[0]

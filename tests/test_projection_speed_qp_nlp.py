@@ -176,17 +176,28 @@ def test_no_solver_fallback_on_two_thousand_actions(method, system):
 
 
 class _Recorder:
-    """IPOPT's solver function, recording each call's starting and final multipliers."""
+    """IPOPT's solver function, recording each call's starting multipliers and IPOPT's own.
+
+    IPOPT's own are those of the cold solver from the same point without any
+    multipliers (IPOPT's primal-dual iterates from scratch): the warm solver
+    from a KKT point ends at its start, so its final multipliers would be the
+    start's again.
+    """
 
     def __init__(self, solver):
         self.solver, self.calls = solver, []
 
-    def __call__(self, **kw):
-        out = self.solver(**kw)
+    def __call__(self, *, cold=False, **kw):
+        out = self.solver(cold=cold, **kw)
+        iters = int(self.solver.stats()["iter_count"])
+        ref = self.solver.cold(**{**kw, "lam_g0": [0.0, 0.0], "lam_x0": [0.0, 0.0]})
+        assert self.solver.cold.stats()["success"]
+        assert np.allclose(np.asarray(ref["x"]).ravel(), np.asarray(out["x"]).ravel(),
+                           rtol=0, atol=1e-6)
         self.calls.append((np.r_[kw["lam_g0"], kw["lam_x0"]],
-                           np.r_[np.asarray(out["lam_g"]).ravel(),
-                                 np.asarray(out["lam_x"]).ravel()],
-                           int(self.solver.stats()["iter_count"])))
+                           np.r_[np.asarray(ref["lam_g"]).ravel(),
+                                 np.asarray(ref["lam_x"]).ravel()], iters, cold))
+        self.solver(cold=cold, **kw)  # the projector reads the warm call's stats
         return out
 
     def stats(self):
@@ -200,8 +211,9 @@ def test_ipopt_starts_at_a_kkt_point(system):
     Checked against IPOPT's own multipliers at its answer (an independent
     computation: IPOPT's primal-dual iterates) on the actions that need a
     projection, among them some where the disc or a box face is active beside
-    the DNN2 row; and so IPOPT needs one iteration from there (it needed two
-    to four from the DNN2 row's multiplier alone).
+    the DNN2 row; and so IPOPT's convergence test at its start passes on most
+    (iteration 0), at most one iteration on every point (it needed two to
+    four from the DNN2 row's multiplier alone).
     """
     region = load_default_region(system_params(system))
     p = make_projector("nlp", region=region)
@@ -212,10 +224,11 @@ def test_ipopt_starts_at_a_kkt_point(system):
     assert (res.status == Status.PROJECTED).all()
     assert len(rec.calls) == int(need.sum()) >= 20  # one IPOPT call each: the warm one
     several = 0
-    for start, final, _ in rec.calls:
+    assert not any(c[3] for c in rec.calls)  # every start a KKT point: the warm solver
+    for start, final, _, _ in rec.calls:
         scale = max(1.0, float(np.abs(final).max()))
-        # (the search solves to its step tolerance: the DNN2 row to ~1e-4 relative)
-        assert np.allclose(start, final, rtol=0, atol=1e-3 * scale)
+        assert np.allclose(start, final, rtol=0, atol=1e-5 * scale)
         several += int(np.count_nonzero(start) > 1)
     assert several >= 1  # a point with the disc or a box face active beside the DNN2 row
-    assert np.mean([c[2] == 1 for c in rec.calls]) >= 0.9
+    iters = np.array([c[2] for c in rec.calls])
+    assert iters.max() <= 1 and np.mean(iters == 0) >= 0.75

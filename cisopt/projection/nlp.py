@@ -27,11 +27,18 @@ nearest local solution with the KKT multipliers of its active constraints
 stationarity condition there): a warm start at the answer, so with a tiny
 initial barrier parameter (1e-10), decreased monotonically (IPOPT's adaptive
 strategy costs more than it saves here), and IPOPT's warm-start
-initialization. One IPOPT iteration is then the rule: 1.00 on average over
-the paper's 664 projected benchmark actions, 1.00-1.18 on the other presets,
-against 2.6 on the paper's with the search's DNN2-row multiplier alone and a
-barrier parameter of 1e-6 (the former settings; the barrier parameter is
-still that of a start that is no KKT point). Where IPOPT fails there, it
+initialization with pushes off the bounds far below its tolerances (1e-12).
+The search's SQP solves to a step of 1e-10 (a Newton step or two beyond the
+`qp` method's 1e-6), and so IPOPT's own convergence test at its start
+(iteration 0: the KKT error within ``tol``, the constraints within 1e-10)
+passes on most projected actions: 96 % of the paper's 664 projected benchmark
+actions end there, the others after one iteration. IPOPT's call then costs
+what its set-up costs (about 0.44 ms here, ``benchmarks/nlp_floor.py``):
+against 2.6 iterations on average with the search's DNN2-row multiplier
+alone, a barrier parameter of 1e-6 and pushes of 1e-8, and one iteration with
+the KKT multipliers and those pushes (the former settings; the cold solver,
+for a start that is no KKT point, keeps that barrier parameter and those
+pushes). Where IPOPT fails there, it
 is started again from the best admissible candidate; a point where that
 fails too is reported (``ok = False``, IPOPT's status as the reason) and
 handled by the base class's fallback chain.
@@ -114,7 +121,18 @@ class NLPProjector(CBackend, NearestSearch):
         max_iter: IPOPT iteration limit.
         tol: IPOPT tolerance.
         mu_init: IPOPT's initial barrier parameter from a KKT point (the
-            search's local solution with its multipliers; tiny: one iteration).
+            search's local solution with its multipliers; tiny).
+        warm_push: IPOPT's warm-start pushes from a KKT point (how far the
+            start and its multipliers are moved off their bounds: the
+            ``warm_start_bound_push``, ``warm_start_slack_bound_push`` and
+            ``warm_start_mult_bound_push`` options, relative). Far below IPOPT's
+            tolerances (the default 1e-12), so that IPOPT's convergence test at
+            its start (iteration 0) sees the KKT point the search found, not one
+            moved by the push; the cold solver keeps 1e-8.
+        search_tol: Step tolerance of the search's SQP (the local solution IPOPT
+            starts from; the `qp` method's ``tol``). Tight (1e-10, a Newton step
+            or two below the `qp` method's 1e-6) so that the start meets IPOPT's
+            own tolerances.
         cold_mu_init: The same from any other start (a local solution that is
             no KKT point, or the search's best candidate after a failure).
         multistart: Also solve from the bisection answer and keep the nearest
@@ -150,7 +168,8 @@ class NLPProjector(CBackend, NearestSearch):
     name = "nlp"
 
     def __init__(self, *args, delta: float = 1e-6, max_iter: int = 300, tol: float = 1e-8,
-                 mu_init: float = 1e-10, cold_mu_init: float = 1e-6, multistart: bool = False,
+                 mu_init: float = 1e-10, cold_mu_init: float = 1e-6, warm_push: float = 1e-12,
+                 search_tol: float = 1e-10, multistart: bool = False,
                  global_step: bool = True,
                  n_rays: int = NearestSearch.n_rays, n_radii: int = NearestSearch.n_radii,
                  n_segment: int = NearestSearch.n_segment, n_verify: int = 48,
@@ -165,10 +184,12 @@ class NLPProjector(CBackend, NearestSearch):
             finite_in_range("tol", tol, 0.0, 1.0, lo_open=True),
             finite_in_range("mu_init", mu_init, 0.0, 1e3, lo_open=True),
             finite_in_range("cold_mu_init", cold_mu_init, 0.0, 1e3, lo_open=True),
+            finite_in_range("warm_push", warm_push, 0.0, 1e-3, lo_open=True),
             dict(ipopt_options or {}))
+        search_tol = finite_in_range("search_tol", search_tol, 0.0, 1e-2, lo_open=True)
         # the search's local solver: the qp method's SQP on the same target set
         self._sqp = QPProjector(self.region, self.limits, tau=self.tau, delta=float(delta),
-                                max_sqp=max_sqp, global_step=False)
+                                max_sqp=max_sqp, tol=search_tol, global_step=False)
         self._solvers: dict[int, Any] = {}
         self.jit = bool(jit)
         if self.jit:
@@ -237,7 +258,7 @@ class NLPProjector(CBackend, NearestSearch):
             return
         import casadi as ca
 
-        delta, max_iter, tol, mu_init, cold_mu_init, extra = self._options
+        delta, max_iter, tol, mu_init, cold_mu_init, warm_push, extra = self._options
         region = self.region
         x = ca.MX.sym("x", 2)
         p = ca.MX.sym("p", 3)  # vd, iu_d, iu_q
@@ -265,9 +286,8 @@ class NLPProjector(CBackend, NearestSearch):
             "ipopt.mu_strategy": "monotone",
             "ipopt.mu_init": float(mu_init),
             "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-8,
-            "ipopt.warm_start_slack_bound_push": 1e-8,
-            "ipopt.warm_start_mult_bound_push": 1e-8,
+            **{f"ipopt.warm_start_{k}_push": float(warm_push)
+               for k in ("bound", "slack_bound", "mult_bound")},
             "ipopt.nlp_scaling_method": "none",
             # IPOPT's tolerances agree with the final check (CHECK_TOL): variable bounds
             # are not relaxed, the constraints are met to far below it
@@ -284,8 +304,12 @@ class NLPProjector(CBackend, NearestSearch):
         self._solver = _Ipopt(
             ca.nlpsol("cis_projection", "ipopt", nlp, opts),
             # from a start that is not a KKT point: the former, larger barrier parameter
-            ca.nlpsol("cis_projection_cold", "ipopt", nlp,
-                      {**opts, "ipopt.mu_init": float(cold_mu_init)}))
+            # and pushes off the bounds (a start on a bound to 1e-12 would crawl)
+            ca.nlpsol("cis_projection_cold", "ipopt", nlp, {
+                **opts, "ipopt.mu_init": float(cold_mu_init),
+                **{f"ipopt.warm_start_{k}_push": 1e-8
+                   for k in ("bound", "slack_bound", "mult_bound")}, **{
+                    f"ipopt.{k}": v for k, v in extra.items()}}))
         self._solvers[id(self.region)] = (self.region, self._solver)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])

@@ -502,6 +502,10 @@ class NearestSearch(PointwiseProjector):
 _THETA_MAX = 0.5
 #: Smallest curvature (per A^2) the model keeps along the DNN2 row's tangent.
 _CURV_FLOOR = 0.1
+#: The `qp` method's default step tolerance (A). Where a tighter ``tol`` (the `nlp`
+#: method's search) asks for more, the last feasible trial point that met this one is
+#: the answer if OSQP then fails on a next, nearly degenerate QP.
+_SETTLED_TOL = 1e-6
 
 
 class QPProjector(CBackend, NearestSearch):
@@ -734,6 +738,7 @@ class QPProjector(CBackend, NearestSearch):
         newton_tol = math.sqrt(self.tol)
         pt = np.empty((1, 2))
         last_step = math.inf
+        settled = None  # the last feasible trial point that met _SETTLED_TOL, and its margin
         # a budget on the violation of accepted iterates (logit units): the answer lies on
         # the boundary, and deep in the unstable set the logit's local model is poor
         theta_max = max(2.0 * max(0.0, -g), _THETA_MAX)
@@ -752,6 +757,9 @@ class QPProjector(CBackend, NearestSearch):
                 (lam, mu))
             iters += int(it)
             if not solved or not np.all(np.isfinite(x_new)):
+                if settled is not None:  # converged to the qp's default tolerance already
+                    x, g = settled
+                    break
                 # a failed solve (max_iter, non-optimal, NaN) ends this local solve: the
                 # point goes to the next start or the fallback chain, with the status
                 return PointSolution(np.array(x), False, evals, iters,
@@ -769,7 +777,7 @@ class QPProjector(CBackend, NearestSearch):
             # an unmodified Newton step: its error is ~ C step^2, C from the last two steps
             quad = exact and not at_edge and (step < newton_tol or (
                 last_step < math.inf and step ** 3 < self.tol * last_step ** 2))
-            last_step = step
+            prev, last_step = last_step, step
             if step < self.tol or quad:
                 # the last step (its error is below tol): the margin alone decides
                 pt[0, 0], pt[0, 1] = xt
@@ -778,6 +786,10 @@ class QPProjector(CBackend, NearestSearch):
                     x, g = xt, gt
                     break
             gt, gxt, gyt, Ht = lean.margin_grad_hess(*xt)
+            if gt >= FEAS_TOL and (step < _SETTLED_TOL or (exact and not at_edge and (
+                    step < math.sqrt(_SETTLED_TOL) or (
+                        prev < math.inf and step ** 3 < _SETTLED_TOL * prev ** 2)))):
+                settled = (xt, gt)
             ft = (xt[0] - u0) ** 2 + (xt[1] - u1) ** 2
             # the l1 merit: actual against predicted decrease
             nu = max(nu, 1.5 * lam_new + 1e-3)
