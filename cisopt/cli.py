@@ -873,7 +873,8 @@ _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--see
                   "system": "--system", "region": "--model", "p_only": "--p-only",
                   "scenario": "--scenario", "knowledge": "--knowledge",
                   "algorithm": "--algorithm", "cost_limit": "--cost-limit",
-                  "lagrangian_lr": "--lagrangian-lr"}
+                  "lagrangian_lr": "--lagrangian-lr", "multiplier": "--multiplier",
+                  "pid_gains": "--pid-gains"}
 
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
@@ -895,14 +896,22 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
                           region=args.model, scenario=args.scenario,
                           knowledge=args.knowledge, algorithm=args.algorithm,
                           **{k: v for k, v in (("cost_limit", args.cost_limit),
-                                               ("lagrangian_lr", args.lagrangian_lr))
+                                               ("lagrangian_lr", args.lagrangian_lr),
+                                               ("multiplier", args.multiplier),
+                                               ("pid_gains", args.pid_gains))
                              if v is not None})
     lagrangian = cfg.algorithm == "td3-lagrangian"
     for flag, value in (("--cost-limit", args.cost_limit),
-                        ("--lagrangian-lr", args.lagrangian_lr)):
+                        ("--lagrangian-lr", args.lagrangian_lr),
+                        ("--multiplier", args.multiplier), ("--pid-gains", args.pid_gains)):
         if value is not None and not lagrangian:
             raise InvalidParameterError(f"{flag} sets td3-lagrangian's multiplier; give it "
                                         "with --algorithm td3-lagrangian")
+    for flag, value, rule in (("--pid-gains", args.pid_gains, "pid"),
+                              ("--lagrangian-lr", args.lagrangian_lr, "dual-ascent")):
+        if value is not None and lagrangian and cfg.multiplier != rule:
+            raise InvalidParameterError(f"{flag} is the {rule} multiplier's; give it with "
+                                        f"--multiplier {rule} (got {cfg.multiplier})")
     t0 = time.perf_counter()
     if seeds is not None:
         from cisopt.parallel import check_backend
@@ -1522,6 +1531,14 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--lagrangian-lr", type=_REAL, default=None,
                    help="td3-lagrangian: multiplier step per episode and unit of cost "
                    "excess (default 0.01)")
+    p.add_argument("--multiplier", default=None, metavar="{dual-ascent,pid}",
+                   help="td3-lagrangian: the multiplier's update, dual-ascent (default; "
+                   "--lagrangian-lr) or pid (proportional-integral-derivative on the episode "
+                   "cost, Stooke et al. 2020; --pid-gains)")
+    p.add_argument("--pid-gains", type=_REAL, nargs=3, default=None,
+                   metavar=("KP", "KI", "KD"),
+                   help="td3-lagrangian --multiplier pid: gains per unit of episode cost "
+                   "(default 0.1 0.0001 0)")
     _add_backend_options(p, default="joblib", jobs_default=None)
     p.set_defaults(func=_cmd_train_agent)
 

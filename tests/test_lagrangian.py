@@ -112,6 +112,43 @@ def test_multiplier_rises_above_the_budget_and_falls_to_zero_below():
         model.update_multiplier([float("nan")])
 
 
+def test_pid_multiplier_follows_the_cost_with_a_small_integral():
+    """The PID update (Stooke et al. 2020), against values worked out by hand."""
+    model = _agent(cost_limit=1.0, multiplier="pid", pid_gains=(0.1, 0.01, 0.5))
+    model.pid_smoothing = 0.5
+    # e = 10: smooth 11, I 10 -> 0.1 * 10 + 0.01 * 10
+    assert model.update_multiplier(11.0) == pytest.approx(1.1)
+    # e = 0: smooth 6, I 10, no rise -> 0.1 * 5 + 0.1
+    assert model.update_multiplier(1.0) == pytest.approx(0.6)
+    # e = -1: smooth 3, I 9 -> 0.1 * 2 + 0.09
+    assert model.update_multiplier(0.0) == pytest.approx(0.29)
+    # e = 20: smooth 12, I 29, rise 9 -> 0.1 * 11 + 0.29 + 0.5 * 9
+    assert model.update_multiplier(21.0) == pytest.approx(5.89)
+    # a long cost-free stretch: the integral is projected at 0 and lambda reaches 0
+    for _ in range(200):
+        lam = model.update_multiplier(0.0)
+    assert lam == 0.0 and model._pid_integral == 0.0
+    # against dual ascent on the noise's early costs: no wind-up to the hundreds
+    da = _agent(cost_limit=1.0)
+    pid = _agent(cost_limit=1.0, multiplier="pid")
+    for cost in [44.0] * 400 + [0.0] * 100:
+        lam_da, lam_pid = da.update_multiplier(cost), pid.update_multiplier(cost)
+    assert lam_da > 150.0 and lam_pid < 3.0
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"multiplier": "pi"}, "multiplier must be one of dual-ascent, pid"),
+    ({"multiplier": "pid", "pid_gains": (0.1, 1e-4)}, "pid_gains must be three numbers"),
+    ({"multiplier": "pid", "pid_gains": (0.1, -1.0, 0.0)},
+     r"pid_gains K_i must be a finite number >= 0"),
+    ({"multiplier": "pid", "pid_gains": (0.1, 0.0, float("inf"))},
+     r"pid_gains K_d must be a finite number"),
+])
+def test_pid_options_are_refused_by_name(kw, match):
+    with pytest.raises(InvalidParameterError, match=match):
+        _lagrangian_config(**kw)
+
+
 def _fill(buffer: CostPrioritizedReplayBuffer, n: int, outside: bool) -> None:
     rng = np.random.default_rng(0)
     viol = {"voltage_collapse": False, "soc": False, "current_limit_commanded": False,
@@ -240,6 +277,15 @@ def test_bad_values_are_refused_by_field(field, value, match):
      r"--cost-limit must be a finite number >= 0"),
     (["--algorithm", "td3-lagrangian", "--lagrangian-lr", "0"],
      r"--lagrangian-lr must be a finite number > 0"),
+    (["--multiplier", "pid"], r"--multiplier sets td3-lagrangian's multiplier"),
+    (["--algorithm", "td3-lagrangian", "--multiplier", "PI"],
+     r"--multiplier must be one of dual-ascent, pid; got 'PI'"),
+    (["--algorithm", "td3-lagrangian", "--pid-gains", "0.1", "0", "0"],
+     r"--pid-gains is the pid multiplier's; give it with --multiplier pid"),
+    (["--algorithm", "td3-lagrangian", "--multiplier", "pid", "--lagrangian-lr", "0.1"],
+     r"--lagrangian-lr is the dual-ascent multiplier's"),
+    (["--algorithm", "td3-lagrangian", "--multiplier", "pid", "--pid-gains", "0.1", "-1", "0"],
+     r"--pid-gains K_i must be a finite number >= 0 and <= 1000; got -1"),
 ])
 def test_cli_refuses_bad_lagrangian_options_by_name(tmp_path, capsys, argv, match):
     from cisopt.cli import main

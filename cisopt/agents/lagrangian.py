@@ -78,6 +78,28 @@ Adam and not ``softplus``: the step is proportional to the violation, and
 0). With ``d = 0`` the multiplier can only grow (any cost step is a
 violation); a small positive budget lets it come back down, by ``eta d`` per
 cost-free episode.
+
+**PID multiplier** (``multiplier="pid"``, Stooke, Achiam and Abbeel 2020,
+*Responsive safety in reinforcement learning by PID Lagrangian methods*):
+dual ascent is the integral term alone, and here it winds up. The early
+episode costs are the exploration noise's (``sigma`` starts at 0.9 of the
+action range: 43-45 of 50 steps clipped whatever the actor does), and
+``lambda`` integrates them to about 165 before the noise has decayed, then
+falls by ``eta d`` per cost-free episode: the shipped dual-ascent agents end
+over-cautious. The PID update, once per finished episode,
+
+.. math::
+
+    e = \hat J_c - d,\quad I \leftarrow \max(0, I + e),\quad
+    \bar J \leftarrow \alpha \bar J + (1 - \alpha) \hat J_c,\quad
+    \lambda = \max\big(0,\; K_p (\bar J - d) + K_i I
+    + K_d \max(0, \bar J - \bar J_{prev})\big),
+
+follows the present (smoothed, ``alpha = pid_smoothing``) cost with its
+proportional term, which falls as soon as the cost does, and keeps a small
+integral term that still removes a lasting excess. Default gains
+``(K_p, K_i, K_d) = (0.1, 1e-4, 0)``: ``lambda`` of about 4 at the noise's 43
+cost steps, at most about 2 from the integral after a whole run of them.
 """
 
 from __future__ import annotations
@@ -93,15 +115,32 @@ from cisopt.agents.per import PrioritizedReplayBuffer, PrioritizedSamples
 from cisopt.agents.safe_td3 import SafeTD3, weighted_td_loss
 from cisopt.errors import InvalidParameterError
 from cisopt.projection import Status
-from cisopt.validate import finite_in_range, integer_in_range
+from cisopt.validate import choice, finite_in_range, integer_in_range
 
 __all__ = ["TD3Lagrangian", "CostPrioritizedReplayBuffer", "CostSamples", "step_cost",
-           "cost_terms", "DEFAULT_COST_LIMIT", "DEFAULT_LAGRANGIAN_LR"]
+           "cost_terms", "DEFAULT_COST_LIMIT", "DEFAULT_LAGRANGIAN_LR", "DEFAULT_PID_GAINS",
+           "MULTIPLIER_UPDATES", "check_pid_gains"]
 
 #: Default per-episode cost budget ``d``: one cost step in a 50-step episode (2 %).
 DEFAULT_COST_LIMIT = 1.0
 #: Default multiplier step ``eta`` per episode and unit of episode-cost excess.
 DEFAULT_LAGRANGIAN_LR = 0.01
+#: The multiplier's update rules (module doc).
+MULTIPLIER_UPDATES = ("dual-ascent", "pid")
+#: Default PID gains ``(K_p, K_i, K_d)`` of ``multiplier="pid"`` (module doc).
+DEFAULT_PID_GAINS = (0.1, 1e-4, 0.0)
+#: Largest gain accepted (per unit of episode cost).
+_MAX_GAIN = 1e3
+
+
+def check_pid_gains(gains: Any) -> tuple[float, float, float]:
+    """``(K_p, K_i, K_d)`` as floats, each finite in [0, 1000], or a clear error."""
+    if isinstance(gains, (str, bytes)) or not hasattr(gains, "__len__") or len(gains) != 3:
+        raise InvalidParameterError(
+            f"pid_gains must be three numbers (K_p, K_i, K_d), each in [0, {_MAX_GAIN:g}]; "
+            f"got {gains!r}")
+    return tuple(finite_in_range(f"pid_gains {name}", g, 0.0, _MAX_GAIN)
+                 for name, g in zip(("K_p", "K_i", "K_d"), gains, strict=True))
 
 
 def cost_terms(info: Mapping[str, Any]) -> tuple[bool, bool, bool]:
@@ -181,6 +220,11 @@ class TD3Lagrangian(SafeTD3):
             episode-cost excess.
         lagrange_multiplier: Initial ``lambda`` (>= 0, default 0).
         n_cost_critics: 1 (default) or 2 (twin cost critics, target = max).
+        multiplier: ``"dual-ascent"`` (default; ``lagrangian_lr``) or ``"pid"``
+            (``pid_gains``, ``pid_smoothing``; module doc).
+        pid_gains: ``(K_p, K_i, K_d)``, each in [0, 1000].
+        pid_smoothing: ``alpha`` in [0, 1) of the proportional and derivative
+            terms' smoothed episode cost.
 
     Attributes:
         lagrange_multiplier: The current ``lambda``.
@@ -190,13 +234,21 @@ class TD3Lagrangian(SafeTD3):
     def __init__(self, *args: Any, cost_limit: float = DEFAULT_COST_LIMIT,
                  lagrangian_lr: float = DEFAULT_LAGRANGIAN_LR,
                  lagrange_multiplier: float = 0.0, n_cost_critics: int = 1,
-                 **kwargs: Any) -> None:
+                 multiplier: str = "dual-ascent",
+                 pid_gains: tuple[float, float, float] = DEFAULT_PID_GAINS,
+                 pid_smoothing: float = 0.9, **kwargs: Any) -> None:
         self.cost_limit = finite_in_range("cost_limit", cost_limit, 0.0, 1e6)
         self.lagrangian_lr = finite_in_range("lagrangian_lr", lagrangian_lr, 0.0, 1e3,
                                              lo_open=True)
         self.lagrange_multiplier = finite_in_range("lagrange_multiplier", lagrange_multiplier,
                                                    0.0, 1e9)
         self.n_cost_critics = integer_in_range("n_cost_critics", n_cost_critics, 1, 2)
+        self.multiplier = choice("multiplier", multiplier, MULTIPLIER_UPDATES)
+        self.pid_gains = check_pid_gains(pid_gains)
+        self.pid_smoothing = finite_in_range("pid_smoothing", pid_smoothing, 0.0, 1.0,
+                                             hi_open=True)
+        self._pid_integral = 0.0
+        self._pid_cost: float | None = None  # the smoothed episode cost (None: no episode yet)
         self.episode_costs: list[float] = []
         self._episode_cost = 0.0
         kwargs.setdefault("replay_buffer_class", CostPrioritizedReplayBuffer)
@@ -238,19 +290,32 @@ class TD3Lagrangian(SafeTD3):
 
     # ------------------------------------------------------------- cost and multiplier
     def update_multiplier(self, episode_costs: float | Iterable[float]) -> float:
-        """One projected dual-ascent step on the mean of ``episode_costs``; the new ``lambda``.
+        """One multiplier update on the mean of ``episode_costs``; the new ``lambda``.
 
-        ``lambda <- max(0, lambda + lagrangian_lr * (mean(episode_costs) - cost_limit))``;
-        training passes each finished episode's cost.
+        ``"dual-ascent"``: ``lambda <- max(0, lambda + lagrangian_lr * (mean -
+        cost_limit))``; ``"pid"``: the PID update of the module doc. Training
+        passes each finished episode's cost.
         """
         costs = np.atleast_1d(np.asarray(episode_costs, dtype=float))
         if costs.size == 0 or not np.all(np.isfinite(costs)):
             raise InvalidParameterError(
                 "episode_costs must be finite numbers, at least one; got "
                 f"{costs.ravel()[:8].tolist()!r}")
-        excess = float(costs.mean()) - self.cost_limit
-        self.lagrange_multiplier = max(0.0, self.lagrange_multiplier
-                                       + self.lagrangian_lr * excess)
+        cost = float(costs.mean())
+        excess = cost - self.cost_limit
+        if self.multiplier == "dual-ascent":
+            self.lagrange_multiplier = max(0.0, self.lagrange_multiplier
+                                           + self.lagrangian_lr * excess)
+            return self.lagrange_multiplier
+        kp, ki, kd = self.pid_gains
+        a = self.pid_smoothing
+        prev = self._pid_cost
+        smooth = cost if prev is None else a * prev + (1.0 - a) * cost
+        self._pid_cost = smooth
+        self._pid_integral = max(0.0, self._pid_integral + excess)
+        rise = 0.0 if prev is None else max(0.0, smooth - prev)
+        self.lagrange_multiplier = max(0.0, kp * (smooth - self.cost_limit)
+                                       + ki * self._pid_integral + kd * rise)
         return self.lagrange_multiplier
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):

@@ -17,8 +17,11 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from cisopt.agents.lagrangian import (
     DEFAULT_COST_LIMIT,
     DEFAULT_LAGRANGIAN_LR,
+    DEFAULT_PID_GAINS,
+    MULTIPLIER_UPDATES,
     CostPrioritizedReplayBuffer,
     TD3Lagrangian,
+    check_pid_gains,
     cost_terms,
 )
 from cisopt.agents.per import PrioritizedReplayBuffer
@@ -91,6 +94,11 @@ class AgentConfig:
         lagrangian_lr: TD3-Lagrangian's multiplier step per episode and unit
             of episode-cost excess (default 0.01; in (0, 1000]; not used by
             ``"td3"``).
+        multiplier: TD3-Lagrangian's multiplier update, ``"dual-ascent"``
+            (default, ``lagrangian_lr``) or ``"pid"`` (``pid_gains``; the
+            module doc of :mod:`cisopt.agents.lagrangian`).
+        pid_gains: ``(K_p, K_i, K_d)`` of the PID update (default
+            ``(0.1, 1e-4, 0)``; each in [0, 1000]).
     """
 
     projector: str = "bisection"
@@ -113,6 +121,8 @@ class AgentConfig:
     algorithm: str = "td3"
     cost_limit: float = DEFAULT_COST_LIMIT
     lagrangian_lr: float = DEFAULT_LAGRANGIAN_LR
+    multiplier: str = "dual-ascent"
+    pid_gains: tuple[float, float, float] = DEFAULT_PID_GAINS
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
@@ -153,6 +163,9 @@ class AgentConfig:
                                        ignore_case=True))
         finite_in_range("cost_limit", self.cost_limit, 0.0, 1e6)
         finite_in_range("lagrangian_lr", self.lagrangian_lr, 0.0, 1e3, lo_open=True)
+        set_(self, "multiplier", choice("multiplier", self.multiplier, MULTIPLIER_UPDATES,
+                                        ignore_case=True))
+        set_(self, "pid_gains", check_pid_gains(self.pid_gains))
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
@@ -188,7 +201,8 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
     cls, buffer, extra = SafeTD3, PrioritizedReplayBuffer, {}
     if config.algorithm == "td3-lagrangian":
         cls, buffer = TD3Lagrangian, CostPrioritizedReplayBuffer
-        extra = {"cost_limit": config.cost_limit, "lagrangian_lr": config.lagrangian_lr}
+        extra = {"cost_limit": config.cost_limit, "lagrangian_lr": config.lagrangian_lr,
+                 "multiplier": config.multiplier, "pid_gains": config.pid_gains}
     return cls(
         LayerNormTD3Policy,
         env,
