@@ -1524,7 +1524,9 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--algorithm", default="td3", metavar="{td3,td3-lagrangian}",
                    help="td3 (default: Safe-TD3, safe by the filter) or td3-lagrangian (a "
                    "cost critic and a Lagrange multiplier; the cost: outside S_tau by the "
-                   "region model, or clipped by the filter; train it with --projector limits)")
+                   "region model, or clipped by the filter; with --projector limits it learns "
+                   "stability from the cost alone, behind a stability filter the cost is what "
+                   "the filter corrects)")
     p.add_argument("--cost-limit", type=_REAL, default=None,
                    help="td3-lagrangian: cost budget, expected cost steps per 50-step episode "
                    "(default 1)")

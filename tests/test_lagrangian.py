@@ -239,6 +239,34 @@ def test_tiny_training_end_to_end_writes_a_loadable_policy(tmp_path):
         assert th.equal(a, b)
 
 
+def test_pid_lagrangian_behind_the_bisection_is_safe_while_it_learns(tmp_path):
+    """Behind a stability filter the cost is the filter's corrections; nothing unstable runs.
+
+    The PID state survives a save and load (a resumed run continues it).
+    """
+    cfg = _lagrangian_config(projector="bisection", multiplier="pid", pid_gains=(0.1, 1e-3, 0.0),
+                             region_penalty=1.0)
+    model, rows = train_agent(cfg, tmp_path)
+    with (tmp_path / "training_log.csv").open() as fh:
+        logged = list(csv.DictReader(fh))
+    # the filter keeps every executed point stable by the eigenvalue truth
+    assert all(int(r["truly_unstable_steps"]) == 0 for r in logged)
+    # the random-action episodes are corrected by the filter: the clipped term is the cost
+    assert sum(int(r["cost_clipped"]) for r in logged) > 0
+    # the multiplier is the PID law on the logged episode costs from learning_starts on
+    kp, ki, _ = cfg.pid_gains
+    integral, smooth = 0.0, None
+    for c in model.episode_costs[2:]:
+        smooth = c if smooth is None else 0.9 * smooth + 0.1 * c
+        integral = max(0.0, integral + c - cfg.cost_limit)
+        want = max(0.0, kp * (smooth - cfg.cost_limit) + ki * integral)
+    assert model.lagrange_multiplier == pytest.approx(want) and want > 0
+    again = TD3Lagrangian.load(tmp_path / "model.zip", device="cpu")
+    assert (again.multiplier, tuple(again.pid_gains)) == ("pid", (0.1, 1e-3, 0.0))
+    assert again._pid_integral == pytest.approx(integral)
+    assert load_policy(tmp_path / "policy.npz").projector == "bisection"
+
+
 def test_cli_trains_seeds_with_the_lagrangian(tmp_path, capsys):
     from cisopt.cli import main
 

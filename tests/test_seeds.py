@@ -111,6 +111,9 @@ def test_shipped_seed_folders_are_what_they_say():
             ("safe-td3-robust", "bisection", "td3", 5, "paper", "uncertain-grid"),
             ("td3-limits-ug", "limits", "td3", 5, "paper", "uncertain-grid"),
             ("td3-lagrangian", "limits", "td3-lagrangian", 2, "paper", "nominal"),
+            ("td3-lagrangian-pid", "limits", "td3-lagrangian", 5, "paper", "nominal"),
+            ("safe-td3-lagrangian", "bisection", "td3-lagrangian", 5, "paper", "nominal"),
+            ("td3-limits", "limits", "td3", 3, "pq-lcl", "nominal"),
             # the agents trained on the non-convex preset, one per projector (issue 17, item 6)
             ("safe-td3-bisection", "bisection", "td3", 3, "pq-lcl", "nominal"),
             ("safe-td3-nlp", "nlp", "td3", 3, "pq-lcl", "nominal"),
@@ -123,6 +126,9 @@ def test_shipped_seed_folders_are_what_they_say():
             assert (cfg["system"], cfg.get("scenario", "nominal")) == (system, scenario)
             assert cfg["region_penalty"] == 1.0
             assert cfg.get("algorithm", "td3") == algorithm, (name, k)
+            pid = name in ("td3-lagrangian-pid", "safe-td3-lagrangian")
+            assert cfg.get("multiplier", "dual-ascent") == (
+                "pid" if pid else "dual-ascent"), (name, k)
             manifest = json.loads((path.parent / "manifest.json").read_text())
             assert manifest["seed"] == k and manifest["torch_threads"] == 1
             with (path.parent / "training_log.csv").open() as fh:

@@ -26,6 +26,13 @@ of these holds, else 0 —
 * *collapse*: the PCC voltage collapsed (``violations["voltage_collapse"]``;
   the converter measures that too).
 
+**Behind a stability filter** (``projector="bisection"``, controller
+``safe-td3-lagrangian``): the same agent, trained behind a projector that
+enforces ``S_tau``. The filter keeps every executed point in ``S_tau`` while it
+learns (safe exploration, as Safe-TD3); its cost is then almost only the
+*clipped* term, what the projector or the voltage guard had to change, so the
+multiplier teaches the actor to propose actions the filter leaves alone.
+
 Information boundary: the cost is built only from what the controller can
 know — its region model, its own limits and its measurements — never from
 ``info["truly_stable"]`` or ``info["true_margin"]`` (the hidden eigenvalue

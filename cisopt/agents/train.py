@@ -84,8 +84,10 @@ class AgentConfig:
         algorithm: ``"td3"`` (default: Safe-TD3, learning behind the filter)
             or ``"td3-lagrangian"`` (:class:`~cisopt.agents.lagrangian.TD3Lagrangian`:
             a cost critic and a Lagrange multiplier, learning from its own,
-            unfiltered actions; train it behind ``projector="limits"``, so
-            that it learns stability from the cost alone). A configuration
+            unfiltered actions; behind ``projector="limits"`` it learns
+            stability from the cost alone; behind a stability filter,
+            e.g. ``"bisection"``, the filter keeps it safe while it learns
+            and the cost is what the filter had to correct). A configuration
             without the field (an older policy file's) is a ``"td3"`` one.
         cost_limit: TD3-Lagrangian's per-episode cost budget ``d``: the
             expected number of cost steps (outside ``S_tau`` by the region

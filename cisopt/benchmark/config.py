@@ -31,8 +31,9 @@ __all__ = ["CompareConfig", "DEFAULT_CONTROLLERS", "SEED_DESIGNS", "UNCERTAINTY_
 
 #: What a run of the ``nominal`` scenario without ``controllers`` runs, in table order.
 DEFAULT_CONTROLLERS: tuple[str, ...] = (
-    "no-ess", "droop", "droop+bisection", "td3-limits", "td3-lagrangian", "safe-td3-bisection",
-    "safe-td3-nlp", "safe-td3-qp", "safe-td3-safety-layer", "safe-td3-oracle", "mpc")
+    "no-ess", "droop", "droop+bisection", "td3-limits", "td3-lagrangian", "td3-lagrangian-pid",
+    "safe-td3-bisection", "safe-td3-nlp", "safe-td3-qp", "safe-td3-lagrangian",
+    "safe-td3-safety-layer", "safe-td3-oracle", "mpc")
 #: What a run of another scenario (an uncertain grid) without ``controllers`` runs.
 UNCERTAINTY_CONTROLLERS: tuple[str, ...] = (
     "no-ess", "droop", "droop+bisection", "droop+margin", "droop+robust", "droop+adaptive",

@@ -9,9 +9,15 @@ name                   controller                               filter
 ``td3-limits``         TD3 trained with the operating limits    limits
                        only (the paper's Case 1)
 ``td3-lagrangian``     TD3-Lagrangian: limits only, stability   limits
-                       learned as a cost (constrained RL)
+                       learned as a cost (constrained RL), its
+                       multiplier by dual ascent
+``td3-lagrangian-pid``  the same, its multiplier by a PID       limits
+                       update (Stooke et al. 2020)
 ``safe-td3-<proj>``    Safe-TD3 trained behind ``<proj>``       ``<proj>``
                        (bisection: the paper's Case 2; nlp; qp)
+``safe-td3-``          Safe-TD3 behind bisection, trained with  bisection
+``lagrangian``         ``td3-lagrangian-pid``'s cost: what the
+                       filter had to correct
 ``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
                        the eigenvalue oracle (ground truth)
 ``droop+safety-layer``  the droop                                safety-layer
@@ -185,12 +191,18 @@ for _name, _spec in (
     ("td3-lagrangian", ControllerSpec(
         _agent, "limits", "td3-lagrangian", "TD3-Lagrangian: operating limits only, leaving "
         "S_tau learned as a cost with a Lagrange multiplier (constrained-RL baseline)")),
+    ("td3-lagrangian-pid", ControllerSpec(
+        _agent, "limits", "td3-lagrangian-pid", "TD3-Lagrangian with a PID multiplier "
+        "(Stooke et al. 2020): operating limits only, S_tau learned as a cost")),
     ("safe-td3-bisection", ControllerSpec(_agent, "bisection", "safe-td3-bisection",
                                           "Safe-TD3 + bisection (paper Case 2)")),
     ("safe-td3-nlp", ControllerSpec(_agent, "nlp", "safe-td3-nlp",
                                     "Safe-TD3 + CasADi/IPOPT NLP")),
     ("safe-td3-qp", ControllerSpec(_agent, "qp", "safe-td3-qp",
                                    "Safe-TD3 + OSQP linearized QP")),
+    ("safe-td3-lagrangian", ControllerSpec(
+        _agent, "bisection", "safe-td3-lagrangian", "Safe-TD3 + bisection, trained as "
+        "TD3-Lagrangian (PID) with the filter's corrections as its cost")),
     ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
                                        "the bisection agent behind the eigenvalue oracle")),
     ("safe-td3-certified", ControllerSpec(_agent, "certified", "safe-td3-bisection",
