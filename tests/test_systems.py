@@ -336,7 +336,8 @@ def test_env_power_flow_behind_the_lcl_matches_the_model():
 def test_compare_on_a_preset_records_where_agents_were_trained(tmp_path):
     from cisopt.benchmark import CompareConfig, compare
 
-    cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection", "td3-limits"),
+    cfg = CompareConfig(controllers=("no-ess", "safe-td3-bisection", "td3-limits",
+                                     "td3-lagrangian"),
                         episodes=1, episode_steps=8, backend="serial", figures=False,
                         system="pq-lcl")
     res = compare(cfg)
@@ -346,7 +347,9 @@ def test_compare_on_a_preset_records_where_agents_were_trained(tmp_path):
     native = res.manifest["agents"]["safe-td3-bisection"]  # shipped for pq-lcl
     assert (native["trained_on"], native["run_on"]) == ("pq-lcl", "pq-lcl")
     assert "/pq-lcl/" in native["policy"]
-    paper = res.manifest["agents"]["td3-limits"]  # none shipped for pq-lcl: the paper's
+    limits = res.manifest["agents"]["td3-limits"]  # shipped for pq-lcl too
+    assert (limits["trained_on"], limits["run_on"]) == ("pq-lcl", "pq-lcl")
+    paper = res.manifest["agents"]["td3-lagrangian"]  # none shipped for pq-lcl: the paper's
     assert (paper["trained_on"], paper["run_on"]) == ("paper", "pq-lcl")
     with pytest.raises(InvalidParameterError, match="did you mean 'dc-link'"):
         CompareConfig(system="dc_link")
@@ -383,17 +386,19 @@ def test_agents_shipped_per_system():
     from cisopt.agents.policy import agents_dir, load_shipped_policy, shipped_agents
     from cisopt.benchmark import policy_path
 
-    # one Safe-TD3 agent per projector trained on pq-lcl (three seeds each)
-    assert shipped_agents("pq-lcl") == ["safe-td3-bisection", "safe-td3-nlp", "safe-td3-qp"]
+    # one Safe-TD3 agent per projector trained on pq-lcl and the limits-only agent, its
+    # cost-of-safety reference (three seeds each)
+    assert shipped_agents("pq-lcl") == ["safe-td3-bisection", "safe-td3-nlp", "safe-td3-qp",
+                                        "td3-limits"]
     for name, projector in (("safe-td3-bisection", "bisection"), ("safe-td3-nlp", "nlp"),
-                            ("safe-td3-qp", "qp")):
+                            ("safe-td3-qp", "qp"), ("td3-limits", "limits")):
         pol = load_shipped_policy(name, "pq-lcl")
         assert pol.meta["config"]["system"] == "pq-lcl" and pol.projector == projector
         assert policy_path(name, {}, "pq-lcl") == (
             agents_dir("pq-lcl") / name / "seed-0" / "policy.npz")
-    # the paper-trained limits agent (five seeds: its first seed's file) where none is shipped
+    # the paper-trained Lagrangian (five seeds: its first seed's file) where none is shipped
     # for the system
-    assert policy_path("td3-limits", {}, "pq-lcl") == (
-        agents_dir() / "td3-limits" / "seed-0" / "policy.npz")
+    assert policy_path("td3-lagrangian", {}, "pq-lcl") == (
+        agents_dir() / "td3-lagrangian" / "seed-0" / "policy.npz")
     with pytest.raises(InvalidParameterError, match="for system 'pq-lcl'"):
-        load_shipped_policy("td3-limits", "pq-lcl")
+        load_shipped_policy("td3-lagrangian", "pq-lcl")
