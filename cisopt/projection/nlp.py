@@ -70,6 +70,12 @@ _ACTIVE_LOGIT = 1e-6
 _KKT_TOL = 1e-3
 
 
+def _warm_start_pushes(push: float) -> dict[str, float]:
+    """IPOPT's three warm-start pushes off the bounds (start, slacks, multipliers), all ``push``."""
+    return {f"ipopt.warm_start_{k}_push": float(push)
+            for k in ("bound", "slack_bound", "mult_bound")}
+
+
 class _Ipopt:
     """The projector's two IPOPT solvers: from a KKT point (warm), and from any other start.
 
@@ -286,8 +292,7 @@ class NLPProjector(CBackend, NearestSearch):
             "ipopt.mu_strategy": "monotone",
             "ipopt.mu_init": float(mu_init),
             "ipopt.warm_start_init_point": "yes",
-            **{f"ipopt.warm_start_{k}_push": float(warm_push)
-               for k in ("bound", "slack_bound", "mult_bound")},
+            **_warm_start_pushes(warm_push),
             "ipopt.nlp_scaling_method": "none",
             # IPOPT's tolerances agree with the final check (CHECK_TOL): variable bounds
             # are not relaxed, the constraints are met to far below it
@@ -307,9 +312,7 @@ class NLPProjector(CBackend, NearestSearch):
             # and pushes off the bounds (a start on a bound to 1e-12 would crawl)
             ca.nlpsol("cis_projection_cold", "ipopt", nlp, {
                 **opts, "ipopt.mu_init": float(cold_mu_init),
-                **{f"ipopt.warm_start_{k}_push": 1e-8
-                   for k in ("bound", "slack_bound", "mult_bound")}, **{
-                    f"ipopt.{k}": v for k, v in extra.items()}}))
+                **_warm_start_pushes(1e-8), **{f"ipopt.{k}": v for k, v in extra.items()}}))
         self._solvers[id(self.region)] = (self.region, self._solver)
         self._lbg = np.array([float(delta), -np.inf])
         self._ubg = np.array([np.inf, (self.limits.i_max - self.current_margin) ** 2])

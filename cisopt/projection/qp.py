@@ -775,8 +775,7 @@ class QPProjector(CBackend, NearestSearch):
             at_edge = max(abs(d0), abs(d1)) >= 0.8 * radius
             evals += 1
             # an unmodified Newton step: its error is ~ C step^2, C from the last two steps
-            quad = exact and not at_edge and (step < newton_tol or (
-                last_step < math.inf and step ** 3 < self.tol * last_step ** 2))
+            quad = exact and not at_edge and _newton_converged(step, last_step, self.tol)
             prev, last_step = last_step, step
             if step < self.tol or quad:
                 # the last step (its error is below tol): the margin alone decides
@@ -786,9 +785,8 @@ class QPProjector(CBackend, NearestSearch):
                     x, g = xt, gt
                     break
             gt, gxt, gyt, Ht = lean.margin_grad_hess(*xt)
-            if gt >= FEAS_TOL and (step < _SETTLED_TOL or (exact and not at_edge and (
-                    step < math.sqrt(_SETTLED_TOL) or (
-                        prev < math.inf and step ** 3 < _SETTLED_TOL * prev ** 2)))):
+            if gt >= FEAS_TOL and (step < _SETTLED_TOL or (
+                    exact and not at_edge and _newton_converged(step, prev, _SETTLED_TOL))):
                 settled = (xt, gt)
             ft = (xt[0] - u0) ** 2 + (xt[1] - u1) ** 2
             # the l1 merit: actual against predicted decrease
@@ -824,6 +822,15 @@ class QPProjector(CBackend, NearestSearch):
             return PointSolution(np.array(x), False, evals, iters,
                                  "qp: no DNN2-feasible point after SQP and backtracking")
         return PointSolution(xb, True, evals, iters)
+
+
+def _newton_converged(step: float, last_step: float, tol: float) -> bool:
+    """Whether an unmodified Newton step ends the SQP at step tolerance ``tol``.
+
+    Its error is ~ C step^2: below ``sqrt(tol)``, or with C from the last two
+    steps, ``step^3 < tol last_step^2``.
+    """
+    return step < math.sqrt(tol) or (last_step < math.inf and step ** 3 < tol * last_step ** 2)
 
 
 def _sq(x: tuple, u0: float, u1: float) -> float:
