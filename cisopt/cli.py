@@ -874,7 +874,8 @@ _AGENT_OPTIONS = {"projector": "--projector", "steps": "--steps", "seed": "--see
                   "scenario": "--scenario", "knowledge": "--knowledge",
                   "algorithm": "--algorithm", "cost_limit": "--cost-limit",
                   "lagrangian_lr": "--lagrangian-lr", "multiplier": "--multiplier",
-                  "pid_gains": "--pid-gains"}
+                  "pid_gains": "--pid-gains", "recipe": "--recipe", "hidden": "--hidden",
+                  "batch_size": "--batch-size", "train_freq": "--train-freq"}
 
 
 def _cmd_train_agent(args: argparse.Namespace) -> int:
@@ -888,18 +889,23 @@ def _cmd_train_agent(args: argparse.Namespace) -> int:
         raise InvalidParameterError("--seed and --seeds: give one (--seeds 0-4 trains five "
                                     "runs, --seed 3 one)")
     with _as_options(_AGENT_OPTIONS):
-        cfg = AgentConfig(projector=args.projector, steps=args.steps,
-                          seed=args.seed if args.seed is not None else 0,
-                          p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
-                          learning_rate=args.learning_rate,
-                          region_penalty=args.region_penalty, system=args.system,
-                          region=args.model, scenario=args.scenario,
-                          knowledge=args.knowledge, algorithm=args.algorithm,
-                          **{k: v for k, v in (("cost_limit", args.cost_limit),
-                                               ("lagrangian_lr", args.lagrangian_lr),
-                                               ("multiplier", args.multiplier),
-                                               ("pid_gains", args.pid_gains))
-                             if v is not None})
+        # the recipe's fields, then every option given explicitly over them
+        cfg = AgentConfig.from_recipe(
+            args.recipe, projector=args.projector, steps=args.steps,
+            seed=args.seed if args.seed is not None else 0,
+            p_only=args.p_only, gamma=args.gamma, noise_sigma0=args.noise,
+            region_penalty=args.region_penalty, system=args.system,
+            region=args.model, scenario=args.scenario,
+            knowledge=args.knowledge, algorithm=args.algorithm,
+            **{k: v for k, v in (("cost_limit", args.cost_limit),
+                                 ("lagrangian_lr", args.lagrangian_lr),
+                                 ("multiplier", args.multiplier),
+                                 ("pid_gains", args.pid_gains),
+                                 ("learning_rate", args.learning_rate),
+                                 ("hidden", args.hidden),
+                                 ("batch_size", args.batch_size),
+                                 ("train_freq", args.train_freq))
+               if v is not None})
     lagrangian = cfg.algorithm == "td3-lagrangian"
     for flag, value in (("--cost-limit", args.cost_limit),
                         ("--lagrangian-lr", args.lagrangian_lr),
@@ -1504,8 +1510,19 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--gamma", type=_REAL, default=0.99, help="discount (Table II: 0.99)")
     p.add_argument("--noise", type=_REAL, default=0.9,
                    help="initial exploration-noise std (default 0.9, the paper's)")
-    p.add_argument("--learning-rate", type=_REAL, default=1e-4,
-                   help="Adam learning rate (Table II: 1e-4)")
+    p.add_argument("--learning-rate", type=_REAL, default=None,
+                   help="Adam learning rate (default: the recipe's; Table II: 1e-4)")
+    p.add_argument("--recipe", default="paper", metavar="{paper,fast}",
+                   help="paper (default: Table II, 400-300 networks, batch 256, an update "
+                   "every step) or fast (256-256, learning rate 3e-4, batch 128, an update "
+                   "every second step: about 4 min per 40000 steps on one core); --hidden, "
+                   "--batch-size, --train-freq, --learning-rate override it")
+    p.add_argument("--hidden", type=_INT, nargs="+", default=None, metavar="WIDTH",
+                   help="hidden widths of the actor and the critics (default: the recipe's)")
+    p.add_argument("--batch-size", type=_INT, default=None,
+                   help="transitions per gradient update (default: the recipe's)")
+    p.add_argument("--train-freq", type=_INT, default=None,
+                   help="environment steps per gradient update (default: the recipe's)")
     _add_system_option(p)
     _add_model_option(p)
     from cisopt.envs import FILTER_KNOWLEDGE, SCENARIOS

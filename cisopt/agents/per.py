@@ -64,11 +64,12 @@ class SumTree:
                 tree[node] = tree[2 * node] + tree[2 * node + 1]
                 node //= 2
             return
-        pos = np.unique(pos // 2)
-        while pos.size and pos[0] >= 1:
+        # every leaf is at the same depth, so the ancestors of one level are one level up;
+        # a repeated ancestor is assigned the same sum twice (no np.unique needed)
+        pos = pos // 2
+        while pos[0] >= 1:
             self._tree[pos] = self._tree[2 * pos] + self._tree[2 * pos + 1]
-            pos = np.unique(pos // 2)
-            pos = pos[pos >= 1]
+            pos //= 2
 
     def find(self, prefix: np.ndarray) -> np.ndarray:
         """Leaf index ``i`` with ``sum(p[:i]) <= prefix < sum(p[:i+1])`` for each prefix."""

@@ -37,14 +37,32 @@ from cisopt.errors import InvalidParameterError
 from cisopt.projection import PROJECTORS, Status
 from cisopt.validate import boolean, choice, finite_in_range, integer_in_range, show, string
 
-__all__ = ["ALGORITHMS", "AgentConfig", "make_training_env", "build_agent", "train_agent",
-           "train_seeds", "EpisodeLogger", "seed_folder"]
+__all__ = ["ALGORITHMS", "RECIPES", "AgentConfig", "make_training_env", "build_agent",
+           "train_agent", "train_seeds", "EpisodeLogger", "seed_folder"]
 
 #: Largest exploration-noise std (the actions are scaled to [-1, 1]).
 _MAX_NOISE = 10.0
 
 #: Training algorithms (``AgentConfig.algorithm``): Safe-TD3, and the TD3-Lagrangian baseline.
 ALGORITHMS = ("td3", "td3-lagrangian")
+
+
+#: Named training recipes: the :class:`AgentConfig` fields each one sets.
+#:
+#: ``paper`` is Table II with the paper's 400-300 networks and one update of
+#: batch 256 per environment step. ``fast`` is the recipe that trains 40,000
+#: steps in about 4 minutes on one core of a 2-core laptop-class CPU (the
+#: paper's takes 13-16): the 256-256 widths and the 3e-4 learning rate of
+#: Fujimoto et al.'s TD3, batch 128, one update every second environment
+#: step. Its agents are compared with the paper recipe's in evaluation in
+#: the README ("Training cost"); everything else (prioritized replay, the
+#: noise and soft-update schedules, the region penalty) is shared.
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {"hidden": (400, 300), "batch_size": PAPER_HYPERPARAMETERS["batch_size"],
+              "train_freq": 1, "learning_rate": PAPER_HYPERPARAMETERS["learning_rate"]},
+    "fast": {"hidden": (256, 256), "batch_size": 128, "train_freq": 2,
+             "learning_rate": 3e-4},
+}
 
 
 @dataclass(frozen=True)
@@ -101,6 +119,12 @@ class AgentConfig:
             module doc of :mod:`cisopt.agents.lagrangian`).
         pid_gains: ``(K_p, K_i, K_d)`` of the PID update (default
             ``(0.1, 1e-4, 0)``; each in [0, 1000]).
+        batch_size: Transitions per gradient update (Table II: 256; in
+            [1, 65536]).
+        train_freq: Environment steps per gradient update (default 1: one
+            update per step; 2: one every second step; in [1, 1000]).
+
+    :meth:`from_recipe` builds one from a named recipe of :data:`RECIPES`.
     """
 
     projector: str = "bisection"
@@ -125,6 +149,20 @@ class AgentConfig:
     lagrangian_lr: float = DEFAULT_LAGRANGIAN_LR
     multiplier: str = "dual-ascent"
     pid_gains: tuple[float, float, float] = DEFAULT_PID_GAINS
+    batch_size: int = PAPER_HYPERPARAMETERS["batch_size"]
+    train_freq: int = 1
+
+    @classmethod
+    def from_recipe(cls, recipe: str = "paper", **fields: Any) -> AgentConfig:
+        """The configuration of a named recipe (:data:`RECIPES`), ``fields`` overriding it.
+
+        Example:
+            >>> cfg = AgentConfig.from_recipe("fast", steps=100)
+            >>> cfg.hidden, cfg.batch_size, cfg.train_freq, cfg.steps
+            ((256, 256), 128, 2, 100)
+        """
+        name = choice("recipe", recipe, RECIPES, ignore_case=True)
+        return cls(**{**RECIPES[name], **fields})
 
     def __post_init__(self) -> None:
         """Refuse a field of the wrong type or out of its range, by name (before any work)."""
@@ -168,6 +206,8 @@ class AgentConfig:
         set_(self, "multiplier", choice("multiplier", self.multiplier, MULTIPLIER_UPDATES,
                                         ignore_case=True))
         set_(self, "pid_gains", check_pid_gains(self.pid_gains))
+        integer_in_range("batch_size", self.batch_size, 1, 65_536)
+        integer_in_range("train_freq", self.train_freq, 1, 1000)
 
 
 def make_training_env(config: AgentConfig, **env_kwargs: Any):
@@ -211,7 +251,9 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
         # fused Adam: one kernel per step instead of a Python loop over the tensors
         policy_kwargs={"hidden": tuple(config.hidden), "optimizer_kwargs": {"fused": True}},
         replay_buffer_class=buffer,
-        replay_buffer_kwargs={"alpha": config.per_alpha, "beta_steps": max(1, config.steps)},
+        # beta anneals to 1 over the batches sampled in training (one per train_freq steps)
+        replay_buffer_kwargs={"alpha": config.per_alpha,
+                              "beta_steps": max(1, config.steps // config.train_freq)},
         action_noise=DecayingGaussianNoise(dim, config.noise_sigma0, config.noise_sigma_min,
                                            decay_steps=int(0.8 * config.steps),
                                            seed=config.seed),
@@ -222,8 +264,9 @@ def build_agent(config: AgentConfig, env) -> SafeTD3:
         device="cpu",
         region_penalty=penalty,
         **extra,
+        train_freq=config.train_freq,
         **{**PAPER_HYPERPARAMETERS, "gamma": config.gamma,
-           "learning_rate": config.learning_rate},
+           "learning_rate": config.learning_rate, "batch_size": config.batch_size},
     )
 
 
