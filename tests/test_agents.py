@@ -11,6 +11,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from cisopt.agents import AgentConfig, SafeTD3, SumTree, build_agent, make_training_env
 from cisopt.agents.per import PrioritizedReplayBuffer
 from cisopt.agents.safe_td3 import DecayingGaussianNoise
+from cisopt.errors import InvalidParameterError
 
 
 def test_sum_tree_matches_brute_force():
@@ -170,3 +171,42 @@ def test_shipped_agents_load_and_act():
         assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
     with pytest.raises(ValueError, match="no shipped agent"):
         load_shipped_policy("safe-td3-bisectoin")
+
+
+def test_recipes_are_table_two_and_the_fast_one():
+    from cisopt.agents import RECIPES
+
+    # the paper's Table II and its 400-300 networks are the defaults
+    assert AgentConfig.from_recipe("paper") == AgentConfig()
+    paper = AgentConfig()
+    assert (paper.hidden, paper.batch_size, paper.train_freq, paper.learning_rate) == (
+        (400, 300), 256, 1, 1e-4)
+    fast = AgentConfig.from_recipe("FAST", steps=40_000, batch_size=64)
+    assert (fast.hidden, fast.batch_size, fast.train_freq, fast.learning_rate) == (
+        (256, 256), 64, 2, 3e-4)  # a field given overrides the recipe
+    assert set(RECIPES) == {"paper", "fast"}
+    with pytest.raises(InvalidParameterError, match=r"recipe must be one of paper, fast"):
+        AgentConfig.from_recipe("quick")
+
+
+@pytest.mark.parametrize("train_freq, batch", [(1, 16), (2, 8), (3, 12)])
+def test_train_freq_and_batch_size_reach_the_updates(train_freq, batch):
+    cfg = AgentConfig(projector="limits", steps=120, learning_starts=20, hidden=(8, 8),
+                      train_freq=train_freq, batch_size=batch, seed=1)
+    model = build_agent(cfg, make_training_env(cfg))
+    sizes = []
+    sample = model.replay_buffer.sample
+
+    def record(n, env=None):
+        sizes.append(n)
+        return sample(n, env=env)
+
+    model.replay_buffer.sample = record
+    model.learn(total_timesteps=cfg.steps)
+    # SB3 trains after each rollout of train_freq steps once past learning_starts:
+    # rollouts end at train_freq, 2 train_freq, ...; those beyond step 20 train once
+    expected = sum(1 for end in range(train_freq, 121, train_freq) if end > 20)
+    assert sizes == [batch] * expected
+    assert model._n_updates == expected
+    # the importance-sampling exponent anneals over the batches training samples
+    assert model.replay_buffer.beta_steps == 120 // train_freq

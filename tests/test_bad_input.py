@@ -391,6 +391,14 @@ TRAIN_AGENT = [
         "got 0", case_id="train-agent-steps-0"),
     cli("train-agent", "--steps=-5", match=r"--steps must be an integer in \[1, ",
         case_id="train-agent-steps-negative"),
+    cli("train-agent", "--recipe", "quick", match=r"--recipe must be one of paper, fast; "
+        "got 'quick'", case_id="train-agent-recipe-unknown"),
+    cli("train-agent", "--recipe", "fast", "--train-freq", "0",
+        match=r"--train-freq must be an integer in \[1, 1000\]; got 0",
+        case_id="train-agent-train-freq-0"),
+    cli("train-agent", "--batch-size", "100000",
+        match=r"--batch-size must be an integer in \[1, 65536\]; got 100000",
+        case_id="train-agent-batch-size-too-large"),
     cli("train-agent", "--steps", "1e3", match=r"--steps must be an integer; got '1e3'",
         case_id="train-agent-steps-float"),
     cli("train-agent", "--steps", "1_000", match=r"--steps must be an integer; got '1_000'",
@@ -620,6 +628,8 @@ def test_bad_input_is_refused_by_name(case, workdir, capsys):
     ("projector", "bisect", r"projector must be one of .*; got 'bisect'"),
     ("system", 5, r"system must be one of paper, .*; got 5"),
     ("region", 5, r"region must be a region model file path; got 5"),
+    ("batch_size", 0, r"batch_size must be an integer in \[1, 65536\]; got 0"),
+    ("train_freq", 1.5, r"train_freq must be an integer in \[1, 1000\]; got 1.5"),
 ])
 def test_agent_config_refuses_by_field(field, value, match):
     from cisopt.agents import AgentConfig

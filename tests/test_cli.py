@@ -280,3 +280,21 @@ def test_train_agent_smoke(tmp_path, capsys):
     assert (out / "model.zip").exists() and (out / "manifest.json").exists()
     rows = list(csv.DictReader((out / "training_log.csv").open()))
     assert rows and {"return", "max_abs_df", "mean_abs_df"} <= set(rows[0])
+
+
+def test_train_agent_recipe_and_its_overrides(tmp_path):
+    out = tmp_path / "agent"
+    assert main(["train-agent", "--recipe", "fast", "--batch-size", "32", "--projector",
+                 "limits", "--steps", "40", "--output", str(out)]) == 0
+    cfg = json.loads((out / "manifest.json").read_text())["config"]
+    # the fast recipe's widths, update rate and learning rate; the batch given over it
+    assert (cfg["hidden"], cfg["train_freq"], cfg["learning_rate"], cfg["batch_size"]) == (
+        [256, 256], 2, 3e-4, 32)
+    with np.load(out / "policy.npz") as z:
+        assert z["W0"].shape == (256, 6)  # the saved actor has the recipe's widths
+    out2 = tmp_path / "paper"
+    assert main(["train-agent", "--projector", "limits", "--steps", "40", "--learning-rate",
+                 "2e-4", "--output", str(out2)]) == 0
+    cfg = json.loads((out2 / "manifest.json").read_text())["config"]
+    assert (cfg["hidden"], cfg["train_freq"], cfg["learning_rate"], cfg["batch_size"]) == (
+        [400, 300], 1, 2e-4, 256)

@@ -30,7 +30,7 @@ _LAZY = {
     "SoftUpdateSchedule": "safe_td3",
     "AgentConfig": "train", "EpisodeLogger": "train", "build_agent": "train",
     "make_training_env": "train", "train_agent": "train", "train_seeds": "train",
-    "seed_folder": "train", "ALGORITHMS": "train",
+    "seed_folder": "train", "ALGORITHMS": "train", "RECIPES": "train",
     "TD3Lagrangian": "lagrangian", "CostPrioritizedReplayBuffer": "lagrangian",
     "step_cost": "lagrangian", "cost_terms": "lagrangian",
 }
@@ -38,6 +38,7 @@ _LAZY = {
 __all__ = [
     "ALGORITHMS",
     "AgentConfig",
+    "RECIPES",
     "CostPrioritizedReplayBuffer",
     "DecayingGaussianNoise",
     "EpisodeLogger",
