@@ -85,3 +85,22 @@ def test_differences_name_the_cost_of_safety():
     for s in (lim, safe):
         assert s["max_abs_df_hz_ci_low"] <= s["max_abs_df_hz"] <= s["max_abs_df_hz_ci_high"]
     assert "Differences in max |df|" in res.table()
+
+
+def test_a_retrained_recipe_is_paired_with_its_own_baseline(two_seeds):
+    """A fast-recipe agent: tested against the agent it re-trains, its cost of safety
+    against the limits-only agent of its own recipe (never across recipes)."""
+    fast = {"td3-limits-fast": str(two_seeds), "safe-td3-bisection-fast": str(two_seeds)}
+    names = ("td3-limits", "td3-limits-fast", "safe-td3-bisection", "safe-td3-bisection-fast")
+    res = compare(CompareConfig(controllers=names, agents=fast, **{**SMALL, "episodes": 2}))
+    kinds = {(d["kind"], d["a"], d["b"]) for d in res.differences}
+    assert {("recipe", "td3-limits-fast", "td3-limits"),
+            ("recipe", "safe-td3-bisection-fast", "safe-td3-bisection"),
+            ("cost of safety", "safe-td3-bisection", "td3-limits"),
+            ("cost of safety", "safe-td3-bisection-fast", "td3-limits-fast")} <= kinds
+    assert ("cost of safety", "safe-td3-bisection-fast", "td3-limits") not in kinds
+    # without its own recipe's limits-only agent, a fast agent has no cost of safety
+    res = compare(CompareConfig(controllers=names[::2] + names[3:], agents=fast,
+                                **{**SMALL, "episodes": 2}))
+    safety = {d["a"] for d in res.differences if d["kind"] == "cost of safety"}
+    assert safety == {"safe-td3-bisection"}

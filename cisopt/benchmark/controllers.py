@@ -18,6 +18,9 @@ name                   controller                               filter
 ``safe-td3-``          Safe-TD3 behind bisection, trained with  bisection
 ``lagrangian``         ``td3-lagrangian-pid``'s cost: what the
                        filter had to correct
+``td3-limits-fast``,   ``td3-limits`` and ``safe-td3-          limits,
+``safe-td3-``          bisection`` trained with the fast        bisection
+``bisection-fast``     recipe (``--recipe fast``)
 ``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
                        the eigenvalue oracle (ground truth)
 ``droop+safety-layer``  the droop                                safety-layer
@@ -83,6 +86,10 @@ class ControllerSpec:
         description: One line for tables and ``--help``.
         knowledge: What its filter knows of the grid
             (:data:`cisopt.envs.FILTER_KNOWLEDGE`; ``informed`` reads the truth).
+        retrains: The controller whose agent this one trains again with
+            another recipe (:data:`cisopt.agents.RECIPES`), behind the same
+            filter: the benchmark tests the pair, and measures this one's cost
+            of safety against the limits-only agent of its own recipe.
     """
 
     factory: Callable[[dict[str, Any], ControllerSpec], Controller]
@@ -90,6 +97,7 @@ class ControllerSpec:
     agent: str | None = None
     description: str = ""
     knowledge: str = "nominal"
+    retrains: str | None = None
 
     @property
     def filter_name(self) -> str:
@@ -203,6 +211,13 @@ for _name, _spec in (
     ("safe-td3-lagrangian", ControllerSpec(
         _agent, "bisection", "safe-td3-lagrangian", "Safe-TD3 + bisection, trained as "
         "TD3-Lagrangian (PID) with the filter's corrections as its cost")),
+    ("td3-limits-fast", ControllerSpec(
+        _agent, "limits", "td3-limits-fast", "td3-limits trained with the fast recipe "
+        "(256-256, batch 128, an update every second step)", retrains="td3-limits")),
+    ("safe-td3-bisection-fast", ControllerSpec(
+        _agent, "bisection", "safe-td3-bisection-fast", "safe-td3-bisection trained with "
+        "the fast recipe (256-256, batch 128, an update every second step)",
+        retrains="safe-td3-bisection")),
     ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
                                        "the bisection agent behind the eigenvalue oracle")),
     ("safe-td3-certified", ControllerSpec(_agent, "certified", "safe-td3-bisection",

@@ -197,10 +197,13 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
                 ) -> list[dict[str, Any]]:
     """Which differences of ``metric`` between controllers are significant.
 
-    Two families of pairs: every controller against ``reference`` (when
-    run), and the *cost of safety* of every agent behind a stability filter
+    Three families of pairs: every controller against ``reference`` (when
+    run); the *cost of safety* of every agent behind a stability filter
     against the ``unfiltered`` agent (TD3 with the operating limits only;
-    the ratio of means is the paper's 1.088). Each row: the difference of
+    the ratio of means is the paper's 1.088), for an agent of another
+    training recipe (``ControllerSpec.retrains``) the unfiltered agent
+    of that recipe; and, under ``recipe``, every such agent against the one
+    it re-trains. Each row: the difference of
     means with its paired t interval and p-value, the ratio with its
     bootstrap interval (:meth:`~cisopt.benchmark.stats.Bootstrap.difference`),
     and ``significant`` at 95 %. ``scores`` as for :func:`summarize`.
@@ -217,12 +220,20 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     pairs = []
     if reference in table:
         pairs += [(c, reference, "vs reference") for c in table if c != reference]
-    if unfiltered in table:
-        for c in table:
-            spec = CONTROLLERS.get(c)
-            if c != unfiltered and spec is not None and spec.agent and \
-                    stability_filtered(spec.projector):
-                pairs.append((c, unfiltered, "cost of safety"))
+    specs = {c: CONTROLLERS.get(c) for c in table}
+    # the limits-only agent of another recipe: what that recipe's cost of safety divides by
+    own_unfiltered = {s.retrains: c for c, s in specs.items()
+                      if s is not None and s.retrains == unfiltered}  # {td3-limits: its re-train}
+    for c, spec in specs.items():
+        if c == unfiltered or spec is None or not spec.agent or \
+                not stability_filtered(spec.projector):
+            continue
+        # a re-trained agent against the limits-only agent of its recipe (if run) only
+        base = own_unfiltered.get(unfiltered) if spec.retrains else unfiltered
+        if base in table:
+            pairs.append((c, base, "cost of safety"))
+    pairs += [(c, s.retrains, "recipe") for c, s in specs.items()
+              if s is not None and s.retrains in table]
     out = []
     for a, b, kind in pairs:
         d = boot.difference(a, b)
