@@ -366,8 +366,20 @@ class ESSFrequencyEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.clip(np.asarray(a, dtype=np.float32), -1.0, 1.0)
 
     def as_executed(self, P: float, Q: float) -> tuple[float, float]:
-        """(P, Q) as :meth:`step` executes it: after the float32 action's round trip."""
-        return self.action_to_power(self.power_to_action(P, Q))
+        """(P, Q) as :meth:`step` executes it: after the float32 action's round trip.
+
+        Equal to ``action_to_power(power_to_action(P, Q))`` (the safety
+        filter's guard calls it about twenty times a step): the same float32
+        rounding and clip on Python floats, without building arrays. A NaN
+        takes the checked path, which refuses it.
+        """
+        lim = self.limits
+        p = float(np.float32(P / lim.p_max))
+        q = 0.0 if self.p_only else float(np.float32(Q / lim.q_max))
+        if p != p or q != q:  # NaN
+            return self.action_to_power(self.power_to_action(P, Q))
+        return (min(max(p, -1.0), 1.0) * lim.p_max,
+                0.0 if self.p_only else min(max(q, -1.0), 1.0) * lim.q_max)
 
     # ------------------------------------------------ what is measured
     def measure(self) -> Measurement:

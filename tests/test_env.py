@@ -10,7 +10,7 @@ import pytest
 
 import cisopt  # noqa: F401  (registers the environment)
 from cisopt.envs import ESSFrequencyEnv, SafetyFilter
-from cisopt.errors import InvalidParameterError
+from cisopt.errors import InvalidOperatingPointError, InvalidParameterError
 from cisopt.model import solve_pcc_voltage
 from cisopt.projection import Status
 
@@ -170,3 +170,23 @@ def test_without_the_guard_random_actions_collapse_the_voltage():
         if term or trunc:
             env.reset()
     assert collapses > 0
+
+
+@pytest.mark.parametrize("p_only", [False, True])
+def test_as_executed_is_the_float32_round_trip(p_only):
+    """The guard's fast path equals action_to_power(power_to_action(P, Q)) bit for bit."""
+    import warnings
+
+    env = ESSFrequencyEnv(p_only=p_only)
+    lim = env.limits
+    rng = np.random.default_rng(7)
+    points = [tuple(x) for x in rng.normal(0, 1.5, (3000, 2)) * [lim.p_max, lim.q_max]]
+    points += [(lim.p_max, lim.q_max), (-lim.p_max, -lim.q_max), (0.0, -0.0),
+               (np.inf, -np.inf), (1e300, -1e300), (5e-324, 1e-45),
+               (lim.p_max * (1 + 1e-8), lim.q_max * (1 - 1e-9))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # float32 overflow of 1e300
+        for P, Q in points:
+            assert env.as_executed(P, Q) == env.action_to_power(env.power_to_action(P, Q))
+    with pytest.raises(InvalidOperatingPointError, match="action must be finite"):
+        env.as_executed(np.nan, 0.0)
