@@ -18,9 +18,9 @@ name                   controller                               filter
 ``safe-td3-``          Safe-TD3 behind bisection, trained with  bisection
 ``lagrangian``         ``td3-lagrangian-pid``'s cost: what the
                        filter had to correct
-``td3-limits-fast``,   ``td3-limits`` and ``safe-td3-          limits,
-``safe-td3-``          bisection`` trained with the fast        bisection
-``bisection-fast``     recipe (``--recipe fast``)
+``td3-limits-fast``,   ``td3-limits`` and ``safe-td3-<proj>``   limits,
+``safe-td3-``          trained with the fast recipe             ``<proj>``
+``<proj>-fast``        (``--recipe fast``)
 ``safe-td3-oracle``    the bisection-trained Safe-TD3 behind    oracle
                        the eigenvalue oracle (ground truth)
 ``droop+safety-layer``  the droop                                safety-layer
@@ -214,10 +214,10 @@ for _name, _spec in (
     ("td3-limits-fast", ControllerSpec(
         _agent, "limits", "td3-limits-fast", "td3-limits trained with the fast recipe "
         "(256-256, batch 128, an update every second step)", retrains="td3-limits")),
-    ("safe-td3-bisection-fast", ControllerSpec(
-        _agent, "bisection", "safe-td3-bisection-fast", "safe-td3-bisection trained with "
-        "the fast recipe (256-256, batch 128, an update every second step)",
-        retrains="safe-td3-bisection")),
+    *((f"safe-td3-{p}-fast", ControllerSpec(
+        _agent, p, f"safe-td3-{p}-fast", f"safe-td3-{p} trained with the fast recipe "
+        "(256-256, batch 128, an update every second step)", retrains=f"safe-td3-{p}"))
+      for p in ("bisection", "nlp", "qp")),
     ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
                                        "the bisection agent behind the eigenvalue oracle")),
     ("safe-td3-certified", ControllerSpec(_agent, "certified", "safe-td3-bisection",
