@@ -101,7 +101,13 @@ def test_shipped_seed_folders_are_what_they_say():
     """Each shipped seed folder holds the run of that seed, by the shipped recipe."""
     import json
 
-    from cisopt.agents import agents_dir, load_shipped_policy, seed_policies, shipped_seeds
+    from cisopt.agents import (
+        RECIPES,
+        agents_dir,
+        load_shipped_policy,
+        seed_policies,
+        shipped_seeds,
+    )
 
     for name, projector, algorithm, least, system, scenario in (
             ("td3-limits", "limits", "td3", 5, "paper", "nominal"),
@@ -117,7 +123,12 @@ def test_shipped_seed_folders_are_what_they_say():
             # the agents trained on the non-convex preset, one per projector (issue 17, item 6)
             ("safe-td3-bisection", "bisection", "td3", 3, "pq-lcl", "nominal"),
             ("safe-td3-nlp", "nlp", "td3", 3, "pq-lcl", "nominal"),
-            ("safe-td3-qp", "qp", "td3", 3, "pq-lcl", "nominal")):
+            ("safe-td3-qp", "qp", "td3", 3, "pq-lcl", "nominal"),
+            # the fast recipe (issue 17, item 5), five seeds each
+            ("td3-limits-fast", "limits", "td3", 5, "paper", "nominal"),
+            ("safe-td3-bisection-fast", "bisection", "td3", 5, "paper", "nominal"),
+            ("safe-td3-nlp-fast", "nlp", "td3", 5, "paper", "nominal"),
+            ("safe-td3-qp-fast", "qp", "td3", 5, "paper", "nominal")):
         seeds = shipped_seeds(name, system)
         assert len(seeds) >= least and seeds == list(range(len(seeds))), (name, system)
         for k, path in seed_policies(agents_dir(system) / name):
@@ -126,6 +137,12 @@ def test_shipped_seed_folders_are_what_they_say():
             assert (cfg["system"], cfg.get("scenario", "nominal")) == (system, scenario)
             assert cfg["region_penalty"] == 1.0
             assert cfg.get("algorithm", "td3") == algorithm, (name, k)
+            # by the recipe its name says (a configuration older than the recipes: paper)
+            recipe = RECIPES["fast" if name.endswith("-fast") else "paper"]
+            got = {"hidden": tuple(cfg["hidden"]), "batch_size": cfg.get("batch_size", 256),
+                   "train_freq": cfg.get("train_freq", 1),
+                   "learning_rate": cfg["learning_rate"]}
+            assert got == {**recipe, "hidden": tuple(recipe["hidden"])}, (name, k)
             pid = name in ("td3-lagrangian-pid", "safe-td3-lagrangian")
             assert cfg.get("multiplier", "dual-ascent") == (
                 "pid" if pid else "dual-ascent"), (name, k)
