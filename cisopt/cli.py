@@ -1486,14 +1486,16 @@ def _parser_train_agent(sub) -> None:
     p = sub.add_parser(
         "train-agent",
         help="train Safe-TD3 (or TD3-Lagrangian) behind a projector",
-        description="Train Safe-TD3 (LayerNorm 400-300 actor and twin critics, prioritized "
+        description="Train Safe-TD3 (LayerNorm actor and twin critics, 400-300 by the paper "
+        "recipe and 256-256 by --recipe fast, prioritized "
         "replay of executed actions, decaying exploration noise) in cisopt/ESSFrequency-v0 "
         "behind the chosen projector ('none' trains unfiltered); --algorithm td3-lagrangian "
         "adds a cost critic and a Lagrange multiplier (the constrained-RL baseline, "
         "with --projector limits). Writes model.zip, "
         "policy.npz (the actor, what compare loads), training_log.csv (episode return, max and "
         "mean |df|) and manifest.json. The shipped agents used --steps 40000 "
-        "--region-penalty 1 --seeds 0-1 (one run per seed in OUTPUT/seed-<k>/).",
+        "--region-penalty 1 --seeds 0-4 (one run per seed in OUTPUT/seed-<k>/), the *-fast "
+        "agents also --recipe fast.",
     )
     p.add_argument("--projector", default="bisection", choices=list(PROJECTORS),
                    help="projector of the safety filter it trains behind (default bisection; "
