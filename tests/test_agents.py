@@ -26,6 +26,10 @@ def test_sum_tree_matches_brute_force():
         prefix = rng.uniform(0, p.sum(), 500)
         brute = np.searchsorted(np.cumsum(p), prefix, side="right")
         assert np.array_equal(t.find(prefix), np.minimum(brute, cap - 1))
+        # a repeated index (the last value counts, as numpy assigns) and an empty update
+        t.update(np.array([0, 0]), np.array([9.0, 1.0]))
+        t.update(np.array([], dtype=np.int64), np.array([]))
+        assert np.isclose(t.total, p[1:].sum() + 1.0)
 
 
 def _buffer(n=50, alpha=0.7):

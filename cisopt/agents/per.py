@@ -67,7 +67,7 @@ class SumTree:
         # every leaf is at the same depth, so the ancestors of one level are one level up;
         # a repeated ancestor is assigned the same sum twice (no np.unique needed)
         pos = pos // 2
-        while pos[0] >= 1:
+        while pos.size and pos[0] >= 1:  # none given: nothing to refresh
             self._tree[pos] = self._tree[2 * pos] + self._tree[2 * pos + 1]
             pos //= 2
 
