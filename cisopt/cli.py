@@ -1517,8 +1517,9 @@ def _parser_train_agent(sub) -> None:
     p.add_argument("--recipe", default="paper", metavar="{paper,fast}",
                    help="paper (default: Table II, 400-300 networks, batch 256, an update "
                    "every step) or fast (256-256, learning rate 3e-4, batch 128, an update "
-                   "every second step: about 4 min per 40000 steps on one core); --hidden, "
-                   "--batch-size, --train-freq, --learning-rate override it")
+                   "every second step: 3.5-4.7 min per 40000 steps on one core, the paper's "
+                   "about 11); --hidden, --batch-size, --train-freq, --learning-rate override "
+                   "it")
     p.add_argument("--hidden", type=_INT, nargs="+", default=None, metavar="WIDTH",
                    help="hidden widths of the actor and the critics (default: the recipe's)")
     p.add_argument("--batch-size", type=_INT, default=None,

@@ -108,7 +108,9 @@ def test_shipped_seed_folders_are_what_they_say():
         seed_policies,
         shipped_seeds,
     )
+    from cisopt.benchmark.controllers import CONTROLLERS
 
+    assert {spec.recipe for spec in CONTROLLERS.values()} <= set(RECIPES)
     for name, projector, algorithm, least, system, scenario in (
             ("td3-limits", "limits", "td3", 5, "paper", "nominal"),
             ("safe-td3-bisection", "bisection", "td3", 5, "paper", "nominal"),
@@ -137,8 +139,8 @@ def test_shipped_seed_folders_are_what_they_say():
             assert (cfg["system"], cfg.get("scenario", "nominal")) == (system, scenario)
             assert cfg["region_penalty"] == 1.0
             assert cfg.get("algorithm", "td3") == algorithm, (name, k)
-            # by the recipe its name says (a configuration older than the recipes: paper)
-            recipe = RECIPES["fast" if name.endswith("-fast") else "paper"]
+            # by its controller's recipe (a configuration older than the recipes: paper)
+            recipe = RECIPES[CONTROLLERS[name].recipe]
             got = {"hidden": tuple(cfg["hidden"]), "batch_size": cfg.get("batch_size", 256),
                    "train_freq": cfg.get("train_freq", 1),
                    "learning_rate": cfg["learning_rate"]}

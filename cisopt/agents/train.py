@@ -51,8 +51,8 @@ ALGORITHMS = ("td3", "td3-lagrangian")
 #:
 #: ``paper`` is Table II with the paper's 400-300 networks and one update of
 #: batch 256 per environment step. ``fast`` is the recipe that trains 40,000
-#: steps in about 4 minutes on one core of a 2-core laptop-class CPU (the
-#: paper's takes 13-16): the 256-256 widths and the 3e-4 learning rate of
+#: steps in 3.5-4.7 minutes on one core of a 2-core CPU (the paper's about
+#: 11; ``benchmarks/training_step.py``): the 256-256 widths and the 3e-4 learning rate of
 #: Fujimoto et al.'s TD3, batch 128, one update every second environment
 #: step. Its agents are compared with the paper recipe's in evaluation in
 #: the README ("Training cost"); everything else (prioritized replay, the

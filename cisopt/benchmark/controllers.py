@@ -86,10 +86,11 @@ class ControllerSpec:
         description: One line for tables and ``--help``.
         knowledge: What its filter knows of the grid
             (:data:`cisopt.envs.FILTER_KNOWLEDGE`; ``informed`` reads the truth).
+        recipe: The training recipe of its agent (a key of
+            :data:`cisopt.agents.RECIPES`; default ``paper``): its cost of
+            safety is measured against the limits-only agent of the same recipe.
         retrains: The controller whose agent this one trains again with
-            another recipe (:data:`cisopt.agents.RECIPES`), behind the same
-            filter: the benchmark tests the pair, and measures this one's cost
-            of safety against the limits-only agent of its own recipe.
+            another recipe, behind the same filter: the benchmark tests the pair.
     """
 
     factory: Callable[[dict[str, Any], ControllerSpec], Controller]
@@ -97,6 +98,7 @@ class ControllerSpec:
     agent: str | None = None
     description: str = ""
     knowledge: str = "nominal"
+    recipe: str = "paper"
     retrains: str | None = None
 
     @property
@@ -211,13 +213,12 @@ for _name, _spec in (
     ("safe-td3-lagrangian", ControllerSpec(
         _agent, "bisection", "safe-td3-lagrangian", "Safe-TD3 + bisection, trained as "
         "TD3-Lagrangian (PID) with the filter's corrections as its cost")),
-    ("td3-limits-fast", ControllerSpec(
-        _agent, "limits", "td3-limits-fast", "td3-limits trained with the fast recipe "
-        "(256-256, batch 128, an update every second step)", retrains="td3-limits")),
-    *((f"safe-td3-{p}-fast", ControllerSpec(
-        _agent, p, f"safe-td3-{p}-fast", f"safe-td3-{p} trained with the fast recipe "
-        "(256-256, batch 128, an update every second step)", retrains=f"safe-td3-{p}"))
-      for p in ("bisection", "nlp", "qp")),
+    # the paper system's agents again with the fast recipe: the same filter, the same name + -fast
+    *((f"{base}-fast", ControllerSpec(
+        _agent, p, f"{base}-fast", f"{base} trained with the fast recipe (256-256, batch 128, "
+        "an update every second step)", recipe="fast", retrains=base))
+      for base, p in (("td3-limits", "limits"), ("safe-td3-bisection", "bisection"),
+                      ("safe-td3-nlp", "nlp"), ("safe-td3-qp", "qp"))),
     ("safe-td3-oracle", ControllerSpec(_agent, "oracle", "safe-td3-bisection",
                                        "the bisection agent behind the eigenvalue oracle")),
     ("safe-td3-certified", ControllerSpec(_agent, "certified", "safe-td3-bisection",

@@ -201,9 +201,9 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     run); the *cost of safety* of every agent behind a stability filter
     against the ``unfiltered`` agent (TD3 with the operating limits only;
     the ratio of means is the paper's 1.088), for an agent of another
-    training recipe (``ControllerSpec.retrains``) the unfiltered agent
-    of that recipe; and, under ``recipe``, every such agent against the one
-    it re-trains. Each row: the difference of
+    training recipe (``ControllerSpec.recipe``) the agent that retrains
+    ``unfiltered`` with that recipe; and, under ``recipe``, every agent
+    against the one it retrains (``ControllerSpec.retrains``). Each row: the difference of
     means with its paired t interval and p-value, the ratio with its
     bootstrap interval (:meth:`~cisopt.benchmark.stats.Bootstrap.difference`),
     and ``significant`` at 95 %. ``scores`` as for :func:`summarize`.
@@ -221,16 +221,15 @@ def differences(rows: list[dict[str, Any]], controllers: tuple[str, ...], *,
     if reference in table:
         pairs += [(c, reference, "vs reference") for c in table if c != reference]
     specs = {c: CONTROLLERS.get(c) for c in table}
-    # the limits-only agent of another recipe: what that recipe's cost of safety divides by
-    own_unfiltered = {s.retrains: c for c, s in specs.items()
-                      if s is not None and s.retrains == unfiltered}  # {td3-limits: its re-train}
+    # the limits-only agent of each recipe run: what that recipe's cost of safety divides by
+    unfiltered_of = {(s.recipe if s is not None else "paper"): c for c, s in specs.items()
+                     if c == unfiltered or (s is not None and s.retrains == unfiltered)}
     for c, spec in specs.items():
         if c == unfiltered or spec is None or not spec.agent or \
                 not stability_filtered(spec.projector):
             continue
-        # a re-trained agent against the limits-only agent of its recipe (if run) only
-        base = own_unfiltered.get(unfiltered) if spec.retrains else unfiltered
-        if base in table:
+        base = unfiltered_of.get(spec.recipe)
+        if base is not None:
             pairs.append((c, base, "cost of safety"))
     pairs += [(c, s.retrains, "recipe") for c, s in specs.items()
               if s is not None and s.retrains in table]
