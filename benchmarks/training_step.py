@@ -18,8 +18,9 @@ on one torch thread:
   gradient update (critic step every update, actor step every second
   update, soft updates, priorities);
 * times ``--learn`` steps of ``model.learn`` end to end, with the training
-  callbacks (:class:`~cisopt.agents.EpisodeLogger`, the soft-update
-  schedule): everything a training step costs, SB3's own loop included;
+  run's callbacks (``cisopt.agents.train.training_callbacks``: the episode
+  logger, the soft-update schedule): everything a training step costs,
+  SB3's own loop included;
 * prints the minutes per 40,000 steps from each, the floor (the
   multiply-adds of one update at the recipe's widths and batch, divided by
   the measured throughput of a 256 x 400 x 300 matrix product) and, last,
@@ -60,15 +61,8 @@ def _update_macs(obs_dim: int, act_dim: int, hidden: tuple[int, ...], batch: int
 
 def measure(recipe: str, projector: str, n: int, learn: int, gflops: float) -> dict:
     """The parts and the end-to-end step of one recipe (ms), and its floor."""
-    from stable_baselines3.common.callbacks import CallbackList
-
-    from cisopt.agents import (
-        AgentConfig,
-        EpisodeLogger,
-        SoftUpdateSchedule,
-        build_agent,
-        make_training_env,
-    )
+    from cisopt.agents import AgentConfig, build_agent, make_training_env
+    from cisopt.agents.train import training_callbacks
 
     cfg = AgentConfig.from_recipe(recipe, projector=projector, steps=STEPS,
                                   learning_starts=2_000, region_penalty=1.0)
@@ -94,7 +88,7 @@ def measure(recipe: str, projector: str, n: int, learn: int, gflops: float) -> d
     t_env = _median_ms(env_step, n)
     t_act = _median_ms(act, n)
     t_upd = _median_ms(update, n)
-    callbacks = CallbackList([EpisodeLogger(), SoftUpdateSchedule(STEPS)])
+    _, callbacks = training_callbacks(cfg)  # what train_agent runs with
     t0 = time.perf_counter()
     model.learn(total_timesteps=learn, callback=callbacks, reset_num_timesteps=False)
     t_learn = 1e3 * (time.perf_counter() - t0) / learn

@@ -336,6 +336,18 @@ class EpisodeLogger(BaseCallback):
         return True
 
 
+def training_callbacks(config: AgentConfig,
+                       progress: Callable[[int, int], None] | None = None,
+                       ) -> tuple[EpisodeLogger, CallbackList]:
+    """The callbacks a training run's ``model.learn`` is called with.
+
+    The episode logger (its rows are the training log) and the soft-update
+    schedule over ``config.steps``.
+    """
+    logger = EpisodeLogger(progress, config.steps)
+    return logger, CallbackList([logger, SoftUpdateSchedule(config.steps)])
+
+
 def train_agent(config: AgentConfig, output: str | Path | None = None, *,
                 progress: Callable[[int, int], None] | None = None) -> tuple[SafeTD3, list[dict]]:
     """Train, then (with ``output``) save the run.
@@ -349,10 +361,9 @@ def train_agent(config: AgentConfig, output: str | Path | None = None, *,
 
     env = make_training_env(config)
     model = build_agent(config, env)
-    logger = EpisodeLogger(progress, config.steps)
+    logger, callbacks = training_callbacks(config, progress)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=config.steps,
-                callback=CallbackList([logger, SoftUpdateSchedule(config.steps)]))
+    model.learn(total_timesteps=config.steps, callback=callbacks)
     wall = time.perf_counter() - t0
     if progress is not None:
         progress(config.steps, config.steps)
